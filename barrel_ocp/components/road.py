@@ -1,0 +1,538 @@
+"""Road profiles and hull-pitch models: the disturbance source (spec section 2).
+
+Thesis Section 2.4.1: the vehicle runs at constant speed `v` [m/s] along a road of height
+`y_road(s)` [m] over the path coordinate `s` [m]; the hull pitches with the road,
+`kappa = asin(dy_road/ds)` (2.27), and its rate `omega_h = d kappa/dt` (2.28) disturbs the
+barrel. The vertical acceleration of the trunnion `a_n` enters the unbalance torque (2.22)
+in place of the thesis's `alpha_d` (spec section 2).
+
+Everything here is a pure symbolic builder: a profile maps a casadi SX (or float) path
+coordinate to an SX height expression, and `hull_motion` differentiates exactly with
+casadi AD (never finite differences).
+
+Profiles (all have `height(s)`, `evaluate(s_array)`, `describe()`, `to_dict()`,
+`default_hull()`):
+    SineRoad      le sin(2 pi s / lambda), Appendix 3 (le = 0.1 m, lambda = 100 m)
+    BumpRoad      one smooth (C3) bump, zero outside
+    ISO8608Road   seeded harmonic superposition of an ISO 8608 class A-H
+    CsvRoad       user data (distance_m, height_m), smooth quintic B-spline
+Hulls: PointContactHull (the thesis's), RigidHull (contact length L_c, spec [choice] 4.6 m).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+
+import casadi as ca
+import numpy as np
+
+from barrel_ocp.errors import InputError
+
+TWO_PI = 2.0 * math.pi
+
+# ISO 8608 geometric-mean displacement PSD G_d(n0) [m^3] at n0 = 0.1 cycle/m (spec section 2).
+ISO8608_GD_N0 = {
+    "A": 16e-6, "B": 64e-6, "C": 256e-6, "D": 1024e-6,
+    "E": 4096e-6, "F": 16384e-6, "G": 65536e-6, "H": 262144e-6,
+}
+ISO8608_N0 = 0.1  # reference spatial frequency [cycle/m]
+
+DEFAULT_CONTACT_LENGTH_M = 4.6  # spec section 2 [choice]
+
+
+def _is_symbolic(value) -> bool:
+    return isinstance(value, (ca.SX, ca.MX))
+
+
+def _number(name: str, value, *, positive=False, nonnegative=False, where="road") -> float:
+    """Validate a numeric parameter; casadi symbols pass through unchecked."""
+    if _is_symbolic(value):
+        return value
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: {name} = {value!r} is not a number") from None
+    if not math.isfinite(x):
+        raise InputError(f"{where}: {name} = {value!r} must be finite")
+    if positive and x <= 0.0:
+        raise InputError(f"{where}: {name} = {x:g} must be > 0")
+    if nonnegative and x < 0.0:
+        raise InputError(f"{where}: {name} = {x:g} must be >= 0")
+    return x
+
+
+def _jsonable(value):
+    return str(value) if _is_symbolic(value) else value
+
+
+# --------------------------------------------------------------------------- profiles
+
+
+class RoadProfile:
+    """Base class: a road height `y_road(s)` [m] over the path coordinate `s` [m]."""
+
+    kind = "road"
+
+    def height(self, s):
+        """Height [m] at `s` [m] (casadi SX or float) as a casadi expression."""
+        raise NotImplementedError
+
+    def slope(self, s):
+        """Exact dy_road/ds [-] at `s`, by casadi AD of `height`."""
+        s_path = ca.SX.sym("s_path")
+        dyds = ca.jacobian(self.height(s_path), s_path)
+        return ca.substitute(dyds, s_path, ca.SX(s) if not _is_symbolic(s) else s)
+
+    def evaluate(self, s) -> np.ndarray:
+        """Height [m] on a numpy array of `s` [m] (for plots and tests); same shape as `s`."""
+        s_arr = np.asarray(s, dtype=float)
+        s_path = ca.SX.sym("s_path")
+        expr = self.height(s_path)
+        free = [str(v) for v in ca.symvar(expr) if not ca.is_equal(v, s_path)]
+        if free:
+            raise InputError(f"{self.describe()}: cannot evaluate numerically, free symbols {free}")
+        f = ca.Function("y_road", [s_path], [expr])
+        flat = s_arr.reshape(1, -1)
+        if flat.size == 0:
+            return np.zeros_like(s_arr)
+        return np.asarray(f(ca.DM(flat))).reshape(s_arr.shape)
+
+    def default_hull(self) -> "Hull":
+        return RigidHull()
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+    def to_dict(self) -> dict:
+        raise NotImplementedError
+
+
+class SineRoad(RoadProfile):
+    """Sine road `y = le sin(2 pi s / lambda)` (thesis Appendix 3, spec section 2).
+
+    Parameters: `amplitude_m` le [m] (default 0.1; may be a casadi symbol, a model
+    parameter), `wavelength_m` lambda [m] (default 100, > 0; may also be symbolic).
+    Default hull: point contact (the thesis's).
+    """
+
+    kind = "sine"
+
+    def __init__(self, amplitude_m=0.1, wavelength_m=100.0):
+        self.amplitude_m = _number("amplitude_m", amplitude_m, where="sine road")
+        self.wavelength_m = _number("wavelength_m", wavelength_m, positive=True, where="sine road")
+
+    def height(self, s):
+        return self.amplitude_m * ca.sin(TWO_PI * s / self.wavelength_m)
+
+    def default_hull(self):
+        return PointContactHull()
+
+    def describe(self):
+        return f"sine, amplitude {self.amplitude_m} m, wavelength {self.wavelength_m} m"
+
+    def to_dict(self):
+        return {"kind": self.kind, "amplitude_m": _jsonable(self.amplitude_m),
+                "wavelength_m": _jsonable(self.wavelength_m)}
+
+
+class BumpRoad(RoadProfile):
+    """A single bump on a flat road, zero outside `[start_m, start_m + length_m]`.
+
+    Shape `y = h sin^4(pi (s - start)/L) = h ((1 - cos(2 pi (s - start)/L)) / 2)^2`: peak
+    `h` at the middle, and y, y', y'', y''' all vanish at both ends, so the bump is C3.
+    The plain 1-cos (haversine) bump is only C1: its y'' jumps at the ends, which would make
+    the point-contact `omega_h` and every hull's `a_n` jump; the squared form keeps all the
+    hull signals of `hull_motion` continuous. Built with casadi if_else, so it is exact.
+
+    Parameters: `height_m` h [m], `length_m` L [m] (> 0), `start_m` [m].
+    Default hull: rigid, L_c = 4.6 m.
+    """
+
+    kind = "bump"
+
+    def __init__(self, height_m=0.1, length_m=10.0, start_m=10.0):
+        self.height_m = _number("height_m", height_m, where="bump road")
+        self.length_m = _number("length_m", length_m, positive=True, where="bump road")
+        self.start_m = _number("start_m", start_m, where="bump road")
+
+    def height(self, s):
+        x = (s - self.start_m) / self.length_m
+        inside = ca.logic_and(x >= 0, x <= 1)
+        return ca.if_else(inside, self.height_m * ca.sin(math.pi * x) ** 4, 0)
+
+    def describe(self):
+        return (f"bump, height {self.height_m} m, length {self.length_m} m, "
+                f"starting at {self.start_m} m")
+
+    def to_dict(self):
+        return {"kind": self.kind, "height_m": _jsonable(self.height_m),
+                "length_m": _jsonable(self.length_m), "start_m": _jsonable(self.start_m),
+                "shape": "sin^4 (C3)"}
+
+
+class ISO8608Road(RoadProfile):
+    """Seeded ISO 8608 random road by harmonic superposition (spec section 2).
+
+    `y(s) = sum_i A_i sin(2 pi n_i s + phi_i)`, `A_i = sqrt(2 G_d(n_i) dn_i)`,
+    `G_d(n) = G_d(n0) (n/n0)^-2`, `n0 = 0.1 cycle/m`, `G_d(n0)` of the class (A 16e-6 ...
+    H 262144e-6 m^3), phases uniform on [0, 2 pi) from `numpy.random.default_rng(seed)`.
+
+    Frequency grid: log-spaced. The band [n_min, n_max] = [0.011, 2.83] cycle/m spans a
+    factor 257, and with G_d ~ n^-2 most of the height variance sits at the low end: a
+    uniform grid of 200 lines would have dn = 0.014 > n_min (the low band would be one or
+    two lines) and would repeat itself every 1/dn = 71 m. Log-spacing gives every octave
+    the same number of lines (dn/n = 2.8 % at 200) and no short period. The band is cut
+    into `n_harmonics` bins with geometrically spaced edges e_k; harmonic i sits at the
+    bin's geometric centre n_i = sqrt(e_i e_(i+1)) with its own width dn_i = e_(i+1) - e_i.
+    For G_d ~ n^-2 this makes G_d(n_i) dn_i equal the integral of G_d over the bin
+    exactly, so the realisation's variance sum(A_i^2)/2 equals the band integral
+    G_d(n0) n0^2 (1/n_min - 1/n_max).
+
+    Parameters: `road_class` 'A'..'H', `seed` (int >= 0), `n_min`, `n_max` [cycle/m],
+    `n_harmonics` (int >= 1). Default hull: rigid, L_c = 4.6 m (a point contact would
+    see the short wavelengths; on rough classes its slope can exceed 1, and asin fails).
+    """
+
+    kind = "iso8608"
+
+    def __init__(self, road_class="C", seed=0, n_min=0.011, n_max=2.83, n_harmonics=200):
+        cls = str(road_class).strip().upper()
+        if cls not in ISO8608_GD_N0:
+            raise InputError(f"iso8608 road: road_class = {road_class!r}, allowed A..H")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise InputError(f"iso8608 road: seed = {seed!r} must be an integer >= 0")
+        self.n_min = _number("n_min", n_min, positive=True, where="iso8608 road")
+        self.n_max = _number("n_max", n_max, positive=True, where="iso8608 road")
+        if self.n_max <= self.n_min:
+            raise InputError(f"iso8608 road: n_max = {self.n_max:g} must be > "
+                             f"n_min = {self.n_min:g}")
+        if isinstance(n_harmonics, bool) or not isinstance(n_harmonics, (int, np.integer)) \
+                or n_harmonics < 1:
+            raise InputError(f"iso8608 road: n_harmonics = {n_harmonics!r} must be an integer >= 1")
+        self.road_class = cls
+        self.seed = int(seed)
+        self.n_harmonics = int(n_harmonics)
+        self.gd_n0 = ISO8608_GD_N0[cls]
+
+        edges = np.geomspace(self.n_min, self.n_max, self.n_harmonics + 1)
+        self.frequencies = np.sqrt(edges[:-1] * edges[1:])  # n_i [cycle/m]
+        self.bandwidths = np.diff(edges)  # dn_i [cycle/m]
+        self.amplitudes = np.sqrt(2.0 * self.psd(self.frequencies) * self.bandwidths)  # [m]
+        self.phases = np.random.default_rng(self.seed).uniform(0.0, TWO_PI, self.n_harmonics)
+
+    def psd(self, n):
+        """Displacement PSD G_d(n) [m^3] at spatial frequency n [cycle/m]."""
+        return self.gd_n0 * (np.asarray(n, dtype=float) / ISO8608_N0) ** -2
+
+    def band_variance(self) -> float:
+        """Integral of G_d(n) dn over [n_min, n_max] [m^2]: the target height variance."""
+        return self.gd_n0 * ISO8608_N0**2 * (1.0 / self.n_min - 1.0 / self.n_max)
+
+    def variance(self) -> float:
+        """Height variance of the realisation, sum(A_i^2)/2 [m^2]."""
+        return float(np.sum(self.amplitudes**2) / 2.0)
+
+    def height(self, s):
+        arg = TWO_PI * ca.DM(self.frequencies) * s + ca.DM(self.phases)
+        return ca.dot(ca.DM(self.amplitudes), ca.sin(arg))
+
+    def evaluate(self, s, chunk=4096):
+        """Height [m] on a numpy array of `s` [m], vectorised in numpy (chunked)."""
+        s_arr = np.asarray(s, dtype=float)
+        flat = s_arr.ravel()
+        out = np.empty_like(flat)
+        w = TWO_PI * self.frequencies
+        for k in range(0, flat.size, chunk):
+            block = flat[k:k + chunk]
+            out[k:k + chunk] = np.sin(np.outer(block, w) + self.phases) @ self.amplitudes
+        return out.reshape(s_arr.shape)
+
+    def describe(self):
+        return (f"ISO 8608 class {self.road_class}, seed {self.seed}, "
+                f"{self.n_harmonics} log-spaced harmonics in [{self.n_min:g}, {self.n_max:g}] "
+                f"cycle/m, RMS height {math.sqrt(self.variance()) * 1e3:.1f} mm")
+
+    def to_dict(self):
+        return {"kind": self.kind, "road_class": self.road_class, "seed": self.seed,
+                "gd_n0_m3": self.gd_n0, "n0_cycle_per_m": ISO8608_N0,
+                "n_min_cycle_per_m": self.n_min, "n_max_cycle_per_m": self.n_max,
+                "n_harmonics": self.n_harmonics, "grid": "log-spaced, geometric bin centres",
+                "rms_height_m": math.sqrt(self.variance())}
+
+
+class CsvRoad(RoadProfile):
+    """User road from a CSV file: header `distance_m,height_m`, then >= 4 rows of numbers.
+
+    Distances must be strictly increasing. Non-uniform data are first resampled on a
+    uniform grid (spacing = median data spacing, fitted to the span) by a not-a-knot cubic
+    spline; uniform data are used as they are. The height is the interpolating quintic
+    B-spline of casadi (`interpolant(..., 'bspline')`, degree 5) through the uniform
+    samples, so y to y'''' are continuous and casadi AD differentiates it to any order.
+
+    Beyond the ends the height is held flat at the end values: the samples are padded with
+    the end height over `PAD` spacings on each side (the spline's transient from the data
+    into the flat pad decays by a factor ~0.4 per spacing, so at the pad's edge it is below
+    1e-13 of the data's), and outside the padded grid an if_else returns the end height.
+    The spline's transient is visible within a few spacings of each data end (it passes
+    through the data exactly at the samples).
+    Default hull: rigid, L_c = 4.6 m.
+    """
+
+    kind = "csv"
+    PAD = 64
+    DEGREE = 5
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        distance, height = _read_road_csv(self.path)
+        self.rows = distance.size
+        self.s_first, self.s_last = float(distance[0]), float(distance[-1])
+        self.y_first, self.y_last = float(height[0]), float(height[-1])
+
+        spacing = np.diff(distance)
+        span = self.s_last - self.s_first
+        if np.max(spacing) - np.min(spacing) <= 1e-9 * span:
+            grid, samples = distance, height
+        else:
+            from scipy.interpolate import CubicSpline
+            n_steps = max(3, int(round(span / float(np.median(spacing)))))
+            grid = np.linspace(self.s_first, self.s_last, n_steps + 1)
+            samples = CubicSpline(distance, height)(grid)
+        self.spacing_m = float(grid[1] - grid[0])
+        self.resampled = grid is not distance
+
+        pad = self.PAD * self.spacing_m
+        knots = np.concatenate([self.s_first - pad + self.spacing_m * np.arange(self.PAD),
+                                grid, self.s_last + self.spacing_m * np.arange(1, self.PAD + 1)])
+        values = np.concatenate([np.full(self.PAD, self.y_first), samples,
+                                 np.full(self.PAD, self.y_last)])
+        self._lo, self._hi = float(knots[0]), float(knots[-1])
+        name = "road_csv_" + "".join(c if c.isalnum() else "_" for c in os.path.basename(self.path))
+        self._spline = ca.interpolant(name, "bspline", [knots], values,
+                                      {"degree": [self.DEGREE]})
+
+    def height(self, s):
+        return ca.if_else(s < self._lo, self.y_first,
+                          ca.if_else(s > self._hi, self.y_last, self._spline(s)))
+
+    def describe(self):
+        return (f"CSV road {self.path}: {self.rows} rows over "
+                f"[{self.s_first:g}, {self.s_last:g}] m, held flat beyond the ends")
+
+    def to_dict(self):
+        return {"kind": self.kind, "path": self.path, "rows": self.rows,
+                "distance_range_m": [self.s_first, self.s_last],
+                "resampled": self.resampled, "spacing_m": self.spacing_m,
+                "interpolant": f"casadi bspline degree {self.DEGREE}",
+                "beyond_ends": "end height held"}
+
+
+def _read_road_csv(path: str):
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: road CSV file not found")
+    distance, height = [], []
+    with open(path, newline="", encoding="utf-8") as handle:
+        rows = [(k, r) for k, r in enumerate(csv.reader(handle), start=1)
+                if r and any(c.strip() for c in r)]
+    if not rows:
+        raise InputError(f"{path}: empty road CSV, expected header distance_m,height_m")
+    line, header = rows[0]
+    if [c.strip().lower() for c in header] != ["distance_m", "height_m"]:
+        raise InputError(f"{path}: row {line}: header {header!r}, expected distance_m,height_m")
+    for line, row in rows[1:]:
+        if len(row) != 2:
+            raise InputError(f"{path}: row {line}: {len(row)} columns, "
+                             "expected 2 (distance_m,height_m)")
+        try:
+            d, h = float(row[0]), float(row[1])
+        except ValueError:
+            raise InputError(f"{path}: row {line}: {row!r} is not numeric") from None
+        if not (math.isfinite(d) and math.isfinite(h)):
+            raise InputError(f"{path}: row {line}: {row!r} is NaN or infinite")
+        if distance and d <= distance[-1]:
+            raise InputError(f"{path}: row {line}: distance_m = {d:g} is not > previous "
+                             f"{distance[-1]:g} (must be strictly increasing)")
+        distance.append(d)
+        height.append(h)
+    if len(distance) < 4:
+        raise InputError(f"{path}: {len(distance)} data rows, at least 4 required")
+    return np.array(distance), np.array(height)
+
+
+# ------------------------------------------------------------------------------ hulls
+
+
+class Hull:
+    """Base class: maps the distance travelled `x = v t` [m] to pitch and trunnion height."""
+
+    kind = "hull"
+
+    def pitch_and_height(self, profile: RoadProfile, x):
+        """(kappa [rad], y [m]) as casadi expressions of the distance travelled `x` [m]."""
+        raise NotImplementedError
+
+
+class PointContactHull(Hull):
+    """The thesis's point contact: `kappa = asin(dy_road/ds)` at `s = x` (2.27); the
+    trunnion height is the road height there. Undefined (NaN) where |dy/ds| >= 1."""
+
+    kind = "point"
+
+    def pitch_and_height(self, profile, x):
+        return ca.asin(profile.slope(x)), profile.height(x)
+
+    def describe(self):
+        return "point contact (local road slope)"
+
+    def to_dict(self):
+        return {"kind": self.kind}
+
+
+class RigidHull(Hull):
+    """Rigid hull on a ground contact of length `contact_length_m` L_c [m] (spec section 2,
+    [choice] 4.6 m): `kappa = asin((y(s_f) - y(s_r)) / L_c)`, trunnion height from the
+    mid-point `y_mid = (y(s_f) + y(s_r)) / 2`.
+
+    The whole hull starts on the road: the rear end is at `s_r = x = v t` and the front at
+    `s_f = L_c + v t`, so at t = 0 the rear is at s = 0. Against a point contact at s = v t
+    the rigid hull is therefore ahead by L_c/2 (its mid-point is at L_c/2 + v t).
+    """
+
+    kind = "rigid"
+
+    def __init__(self, contact_length_m=DEFAULT_CONTACT_LENGTH_M):
+        self.contact_length_m = _number("contact_length_m", contact_length_m, positive=True,
+                                        where="rigid hull")
+
+    def pitch_and_height(self, profile, x):
+        y_front = profile.height(x + self.contact_length_m)
+        y_rear = profile.height(x)
+        return ca.asin((y_front - y_rear) / self.contact_length_m), (y_front + y_rear) / 2
+
+    def describe(self):
+        return f"rigid hull, contact length {self.contact_length_m} m"
+
+    def to_dict(self):
+        return {"kind": self.kind, "contact_length_m": _jsonable(self.contact_length_m)}
+
+
+def hull_motion(profile: RoadProfile, hull: Hull, speed_m_s, t) -> dict:
+    """Hull motion as exact SX expressions of time `t` (spec section 2, (2.27)-(2.28)).
+
+    `t` [s]: a casadi SX scalar symbol. `speed_m_s` v [m/s] (>= 0; may be a casadi symbol).
+    Distance travelled `x = v t`; see the hull classes for where the road is sampled
+    (point contact at s = v t; rigid hull rear at v t, front at L_c + v t).
+
+    Returns a dict of SX expressions in t:
+        theta_h [rad]     hull pitch, = kappa
+        omega_h [rad/s]   d theta_h/dt
+        alpha_h [rad/s^2] d omega_h/dt
+        y [m]             trunnion height: road height (point) or hull mid-point (rigid)
+        a_n [m/s^2]       d^2 y/dt^2, vertical acceleration of the trunnion, used in the
+                          unbalance torque (2.22) in place of the thesis's alpha_d
+    All derivatives are casadi AD of the profile's expression, never finite differences.
+    """
+    if not (isinstance(t, ca.SX) and t.is_scalar() and t.is_symbolic()):
+        raise InputError(f"hull_motion: t = {t!r} must be a casadi SX scalar symbol")
+    speed = _number("speed_m_s", speed_m_s, nonnegative=True, where="hull_motion")
+    kappa, y = hull.pitch_and_height(profile, speed * t)
+    kappa, y = ca.SX(kappa), ca.SX(y)
+    omega = ca.jacobian(kappa, t)
+    alpha = ca.jacobian(omega, t)
+    y_rate = ca.jacobian(y, t)
+    a_n = ca.jacobian(y_rate, t)
+    return {"theta_h": kappa, "omega_h": omega, "alpha_h": alpha, "y": y, "a_n": a_n}
+
+
+def sine_amplitude_for_peak_hull_rate(peak_rate_rad_s, speed_m_s, wavelength_m=100.0) -> float:
+    """Sine amplitude le [m] whose point-contact hull has peak |omega_h| = `peak_rate_rad_s`.
+
+    With k = 2 pi / lambda, phi = k v t and c = le k: kappa = asin(c cos phi) and
+    omega_h = -c k v sin phi / sqrt(1 - c^2 cos^2 phi). omega_h^2 = (c k v)^2 (1 - u) /
+    (1 - c^2 u), u = cos^2 phi, decreases in u for c < 1, so the peak is at cos phi = 0,
+    where the slope is zero and asin is locally linear: peak |omega_h| = le k^2 v exactly,
+    despite the asin. Hence le = peak / (v k^2). Feasible only while the peak slope
+    c = le k < 1, i.e. peak < v k (spec section 2, `--peak-hull-rate`).
+    Example: 0.016 rad/s at 20 km/h, lambda = 100 m gives le = 0.73 m.
+    """
+    where = "peak hull rate"
+    peak = _number("peak_rate_rad_s", peak_rate_rad_s, nonnegative=True, where=where)
+    speed = _number("speed_m_s", speed_m_s, positive=True, where=where)
+    wavelength = _number("wavelength_m", wavelength_m, positive=True, where=where)
+    k = TWO_PI / wavelength
+    if peak >= speed * k:
+        raise InputError(f"{where}: peak_rate_rad_s = {peak:g} needs road slope >= 1 at "
+                         f"{speed:g} m/s, wavelength {wavelength:g} m; allowed [0, {speed * k:g})")
+    return peak / (speed * k * k)
+
+
+# ---------------------------------------------------------------------------- parsing
+
+ROAD_FORMS = ("sine[:AMPLITUDE_M[:WAVELENGTH_M]]", "bump[:HEIGHT_M[:LENGTH_M[:START_M]]]",
+              "iso8608:CLASS[:SEED] (CLASS A..H)", "csv:FILE")
+HULL_FORMS = ("point", "rigid", "rigid:LENGTH_M")
+
+
+def _floats(spec, fields, forms):
+    try:
+        return [float(f) for f in fields]
+    except ValueError:
+        raise InputError(f"road {spec!r}: non-numeric field; "
+                         f"allowed forms: {', '.join(forms)}") from None
+
+
+def parse_road(spec: str, hull=None):
+    """Parse a CLI road string; return `(profile, hull)`.
+
+    Forms: `sine[:AMPLITUDE_M[:WAVELENGTH_M]]`, `bump[:HEIGHT_M[:LENGTH_M[:START_M]]]`,
+    `iso8608:CLASS[:SEED]` (seed 0 by default), `csv:FILE`. `hull` (a Hull, a hull string
+    for `parse_hull`, or None) overrides the profile's default hull: sine -> point
+    contact, bump / iso8608 / csv -> rigid 4.6 m.
+    """
+    text = str(spec).strip()
+    head, _, rest = text.partition(":")
+    head = head.lower()
+    fields = rest.split(":") if rest else []
+    if head == "sine" and len(fields) <= 2:
+        profile = SineRoad(*_floats(text, fields, ROAD_FORMS))
+    elif head == "bump" and len(fields) <= 3:
+        profile = BumpRoad(*_floats(text, fields, ROAD_FORMS))
+    elif head == "iso8608" and 1 <= len(fields) <= 2:
+        seed = 0
+        if len(fields) == 2:
+            try:
+                seed = int(fields[1])
+            except ValueError:
+                raise InputError(f"road {text!r}: seed {fields[1]!r} "
+                                 "is not an integer >= 0") from None
+        profile = ISO8608Road(fields[0], seed)
+    elif head == "csv" and rest:
+        profile = CsvRoad(rest)
+    else:
+        raise InputError(f"road {text!r} not understood; allowed forms: {', '.join(ROAD_FORMS)}")
+    if hull is None:
+        hull = profile.default_hull()
+    elif not isinstance(hull, Hull):
+        hull = parse_hull(hull)
+    return profile, hull
+
+
+def parse_hull(spec: str) -> Hull:
+    """Parse a CLI hull string: `point`, `rigid` (L_c = 4.6 m) or `rigid:LENGTH_M`."""
+    text = str(spec).strip()
+    head, sep, rest = text.partition(":")
+    head = head.lower()
+    if head == "point" and not sep:
+        return PointContactHull()
+    if head == "rigid" and not sep:
+        return RigidHull()
+    if head == "rigid" and rest:
+        try:
+            length = float(rest)
+        except ValueError:
+            length = None
+        if length is not None:
+            return RigidHull(length)
+    raise InputError(f"hull {text!r} not understood; allowed forms: {', '.join(HULL_FORMS)}")

@@ -1,0 +1,231 @@
+"""Fragments: the unit of modelling.
+
+A fragment declares named, symbolic variables (states, algebraics, inputs, parameters)
+with units, residual equations `0 = r(...)`, ports (connectors) and, optionally, a hybrid
+part: a discrete mode, guard functions per mode and reset maps. A composite fragment holds
+children and `connect`s their ports; `barrel_ocp.core.assembly.assemble` flattens the tree.
+
+Conventions (as in Modelica): a residual is an SX expression that must vanish; a flow
+variable at a port is positive into the fragment; a guard is positive inside its mode and
+fires when it crosses zero from positive to negative.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+
+from ..errors import ModelError
+
+#: The one time symbol shared by every fragment [s].
+time = ca.SX.sym("t")
+
+_used_names: set[str] = set()
+
+
+def _symbol(name: str) -> ca.SX:
+    """A fresh scalar SX symbol with a unique printable name."""
+    base, k = name, 1
+    while name in _used_names:
+        k += 1
+        name = f"{base}~{k}"
+    _used_names.add(name)
+    return ca.SX.sym(name)
+
+
+@dataclass
+class Variable:
+    """One scalar model variable. `kind` is state, algebraic, input or parameter."""
+
+    name: str
+    kind: str
+    sym: ca.SX
+    unit: str = ""
+    doc: str = ""
+    start: float | None = None      # states: default initial value
+    nominal: float = 1.0            # states: typical magnitude (integrator scaling)
+    der: ca.SX | None = None        # states: symbol of the time derivative
+    default: float | None = None    # parameters: value when the model file gives none
+    bounds: tuple[float, float] = (-float("inf"), float("inf"))  # parameters: allowed range
+    source: str = ""                # parameters: thesis equation, appendix or spec choice
+    fragment: "Fragment | None" = None
+
+
+@dataclass(frozen=True)
+class Connector:
+    """A connector type: potential variables (equal when connected) and flow variables
+    (summing to zero when connected), each with a unit."""
+
+    name: str
+    potentials: tuple[tuple[str, str], ...]
+    flows: tuple[tuple[str, str], ...] = ()
+
+
+HYDRAULIC = Connector("hydraulic", (("p", "Pa"),), (("q", "m^3/s"),))
+# Rotational flanges carry angle, rate and acceleration as potentials so that no index
+# reduction is needed: sources prescribe all three exactly, joints relate them.
+ROTATIONAL = Connector("rotational", (("phi", "rad"), ("w", "rad/s"), ("a", "rad/s^2")),
+                       (("tau", "N m"),))
+TRANSLATIONAL = Connector("translational", (("s", "m"), ("v", "m/s")), (("f", "N"),))
+SIGNAL = Connector("signal", (("value", ""),))
+
+
+class Port:
+    """An instance of a connector on a fragment; its fields are algebraic variables."""
+
+    def __init__(self, fragment: "Fragment", name: str, connector: Connector):
+        self.fragment, self.name, self.connector = fragment, name, connector
+        self.vars: dict[str, ca.SX] = {}
+        for fname, unit in connector.potentials + connector.flows:
+            self.vars[fname] = fragment.algebraic(f"{name}.{fname}", unit, doc=f"port {name}")
+
+    def __getattr__(self, item):
+        try:
+            return self.__dict__["vars"][item]
+        except KeyError:
+            raise AttributeError(item) from None
+
+    @property
+    def path(self) -> str:
+        return f"{self.fragment.path}.{self.name}" if self.fragment.path else self.name
+
+    def __repr__(self):
+        return f"Port({self.path}: {self.connector.name})"
+
+
+@dataclass
+class Guard:
+    """A zero-crossing function of mode `mode`: fires when `expr` goes from > 0 to < 0,
+    switching the fragment to `target` and applying `reset` {state symbol name: new value
+    expression} (states not named keep their value)."""
+
+    name: str
+    mode: str
+    expr: ca.SX
+    target: str
+    reset: dict = field(default_factory=dict)
+    fragment: "Fragment | None" = None
+
+
+class Fragment:
+    """A symbolic DAE fragment; subclass it or build one directly."""
+
+    def __init__(self, name: str, doc: str = ""):
+        if not name or "." in name:
+            raise ModelError(f"fragment name {name!r} must be non-empty and contain no '.'")
+        self.name, self.doc = name, doc
+        self.parent: Fragment | None = None
+        self.vars: dict[str, Variable] = {}
+        self.equations: list[tuple[ca.SX, str]] = []
+        self.mode_equations: list[tuple[dict, str]] = []
+        self.ports: dict[str, Port] = {}
+        self.children: dict[str, Fragment] = {}
+        self.connections: list[tuple[Port, ...]] = []
+        self.modes: tuple[str, ...] = ()
+        self.initial_mode: str | None = None
+        self.guards: list[Guard] = []
+        self.outputs: dict[str, ca.SX] = {}
+
+    # ---- names ---------------------------------------------------------------------
+    @property
+    def path(self) -> str:
+        """Hierarchical name below the top-level system ('' for the top)."""
+        if self.parent is None:
+            return ""
+        pp = self.parent.path
+        return f"{pp}.{self.name}" if pp else self.name
+
+    def _declare(self, name, kind, unit, doc, **kw) -> Variable:
+        if name in self.vars:
+            raise ModelError(f"{self.name}: variable {name!r} declared twice")
+        v = Variable(name, kind, _symbol(f"{self.name}.{name}"), unit, doc, fragment=self, **kw)
+        self.vars[name] = v
+        return v
+
+    # ---- declarations ----------------------------------------------------------------
+    def state(self, name, unit="", start=0.0, nominal=1.0, doc="") -> ca.SX:
+        v = self._declare(name, "state", unit, doc, start=start, nominal=nominal)
+        v.der = _symbol(f"der({self.name}.{name})")
+        return v.sym
+
+    def der(self, sym: ca.SX) -> ca.SX:
+        """The derivative symbol of one of this fragment's states."""
+        for v in self.vars.values():
+            if v.kind == "state" and ca.is_equal(v.sym, sym):
+                return v.der
+        raise ModelError(f"{self.name}: der() of {sym} which is not a state of this fragment")
+
+    def algebraic(self, name, unit="", doc="") -> ca.SX:
+        return self._declare(name, "algebraic", unit, doc).sym
+
+    def input(self, name, unit="", doc="") -> ca.SX:
+        """An external input signal, given to the integrator as a sampled time series."""
+        return self._declare(name, "input", unit, doc).sym
+
+    def parameter(self, name, unit="", default=None, doc="", source="",
+                  bounds=(-float("inf"), float("inf"))) -> ca.SX:
+        return self._declare(name, "parameter", unit, doc, default=default, source=source,
+                             bounds=tuple(bounds)).sym
+
+    def port(self, name, connector: Connector) -> Port:
+        if name in self.ports:
+            raise ModelError(f"{self.name}: port {name!r} declared twice")
+        p = Port(self, name, connector)
+        self.ports[name] = p
+        return p
+
+    def equation(self, residual, label: str = ""):
+        """Add `0 = residual` (valid in every mode)."""
+        self.equations.append((ca.SX(residual), label or f"{self.name} eq{len(self.equations)}"))
+
+    def mode_equation(self, residuals: dict, label: str = ""):
+        """Add one residual whose form depends on the mode: {mode: residual}."""
+        missing = set(self.modes) - set(residuals)
+        if missing:
+            raise ModelError(f"{self.name}: mode equation {label!r} lacks modes {sorted(missing)}")
+        self.mode_equations.append(({m: ca.SX(r) for m, r in residuals.items()},
+                                    label or f"{self.name} mode-eq{len(self.mode_equations)}"))
+
+    def set_modes(self, modes, initial: str):
+        if initial not in modes:
+            raise ModelError(f"{self.name}: initial mode {initial!r} not in {list(modes)}")
+        self.modes, self.initial_mode = tuple(modes), initial
+
+    def guard(self, mode, name, expr, target, reset=None):
+        """Leave `mode` for `target` when `expr` crosses zero from above; `reset` maps
+        this fragment's state symbols to their new values."""
+        if mode not in self.modes or target not in self.modes:
+            raise ModelError(f"{self.name}: guard {name!r} between unknown modes {mode}->{target}")
+        reset = {str(k): ca.SX(v) for k, v in (reset or {}).items()}
+        self.guards.append(Guard(name, mode, ca.SX(expr), target, reset, self))
+
+    def output(self, name, expr):
+        """A named output expression (a derived quantity to record)."""
+        self.outputs[name] = ca.SX(expr)
+
+    # ---- composition -----------------------------------------------------------------
+    def add(self, child: "Fragment") -> "Fragment":
+        if child.name in self.children:
+            raise ModelError(f"{self.name}: two children named {child.name!r}")
+        if child.parent is not None:
+            raise ModelError(f"fragment {child.name!r} already belongs to {child.parent.name!r}")
+        child.parent = self
+        self.children[child.name] = child
+        return child
+
+    def connect(self, *ports: Port):
+        """Connect ports of this fragment's children (or its own): potentials equal,
+        flows sum to zero."""
+        if len(ports) < 2:
+            raise ModelError("connect() needs at least two ports")
+        kinds = {p.connector for p in ports}
+        if len(kinds) != 1:
+            raise ModelError("connect(): mixed connector types "
+                             + ", ".join(f"{p.path} ({p.connector.name})" for p in ports))
+        self.connections.append(tuple(ports))
+
+    def walk(self):
+        """This fragment and all descendants, parents first."""
+        yield self
+        for c in self.children.values():
+            yield from c.walk()

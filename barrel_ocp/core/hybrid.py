@@ -1,0 +1,576 @@
+"""The hybrid integrator: CVODES (through CasADi) between events, the project's own event
+loop at events, and forward sensitivities that stay correct through events.
+
+How a run goes, on a uniform output grid of spacing `dt`:
+
+1. From a grid point, one compiled CVODES call integrates a chunk of `chunk` intervals in
+   the current mode (states scaled by their nominal values).
+2. Every guard of the mode is evaluated on the chunk's points, with its time derivative;
+   an interval holds a crossing when a guard changes sign from >= 0 to < 0, or when the
+   cubic Hermite interpolant of the guard dips below zero between two positive values.
+3. The first such crossing is located by an Illinois (regula falsi) iteration on short
+   CVODES integrations from the interval's start, to `event_tol` (default 1e-10 s); the
+   event time is the end of the final bracket on which the guard is already negative.
+4. The guard's reset is applied and the new mode entered; the new mode's guards are
+   checked at once (a guard already past its threshold, or at zero and falling, fires
+   immediately: chained events at the same instant). More than `max_chain` changes at one
+   instant, or more than `chatter_count` within `chatter_window` seconds, stop the run
+   with a `ChatteringError` that says where and between which modes.
+5. Sensitivities S = dx/dq for chosen parameters and initial states q are propagated by
+   CVODES forward sensitivities between events. At an event at tau with guard g, reset R,
+   fields f- (before) and f+ (after):
+
+       dtau/dq = -(g_x S- + g_q) / (g_x f- + g_t)
+       S+      = R_x (S- + f- dtau/dq) + R_q - f+ dtau/dq         (saltation)
+
+   applied through every reset of a chain, with f+ the field of the final mode.
+
+Integral costs are quadrature states appended to x (they are never reset).
+"""
+from __future__ import annotations
+
+import collections
+import time as _time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ChatteringError, InputError, NumericalError
+from .assembly import System
+from .fragment import time as tsym
+
+
+@dataclass
+class Event:
+    t: float
+    guard: str
+    mode_before: str
+    mode_after: str
+    chained: bool = False
+
+
+@dataclass
+class SimResult:
+    """Result of `HybridIntegrator.run`. Rows are grid points."""
+
+    t: np.ndarray
+    x: np.ndarray                       # (nt, nx + nq): states then quadratures
+    mode_index: np.ndarray              # (nt,) index into `modes`
+    modes: list                         # mode tuples
+    events: list
+    params: np.ndarray
+    u: np.ndarray                       # (nt, nu)
+    integrator: "HybridIntegrator"
+    sens: np.ndarray | None = None      # (nt, nx + nq, ns)
+    sens_names: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def system(self) -> System:
+        return self.integrator.system
+
+    def state(self, name) -> np.ndarray:
+        return self.x[:, self.integrator.x_names.index(name)]
+
+    def quad(self, name) -> float:
+        """Final value of a quadrature (integral cost)."""
+        return float(self.x[-1, self.integrator.x_names.index(name)])
+
+    def quad_sens(self, name) -> np.ndarray:
+        return self.sens[-1, self.integrator.x_names.index(name), :]
+
+    def value(self, name) -> np.ndarray:
+        """Any model variable (state, derivative, algebraic, alias, output) on the grid."""
+        return self.values([name])[:, 0]
+
+    def values(self, names) -> np.ndarray:
+        sysm = self.system
+        try:
+            idx = [sysm.value_names.index(n) for n in names]
+        except ValueError:
+            bad = [n for n in names if n not in sysm.value_names]
+            raise InputError(f"unknown variable(s) {bad}") from None
+        out = np.empty((len(self.t), len(idx)))
+        nx = len(sysm.state_names)
+        for mi, mode in enumerate(self.modes):
+            sel = np.nonzero(self.mode_index == mi)[0]
+            if len(sel) == 0:
+                continue
+            f = sysm.mode_model(mode).values.map(len(sel))
+            v = np.array(f(self.t[sel][None, :], self.x[sel, :nx].T, self.params,
+                           self.u[sel].T if self.u.shape[1] else np.zeros((0, len(sel)))))
+            out[sel] = v[idx].T
+        return out
+
+    def value_sens(self, name) -> np.ndarray:
+        """d(variable)/d(sens parameters) on the grid, shape (nt, ns)."""
+        return self.integrator._value_sens(self, name)
+
+    def event_counts(self) -> dict:
+        c = collections.Counter(e.guard for e in self.events)
+        return dict(sorted(c.items()))
+
+
+class _ModeFns:
+    """Compiled functions of one mode, built on first use."""
+
+    def __init__(self, hi: "HybridIntegrator", mode: tuple):
+        s = hi.system
+        self.mm = mm = s.mode_model(mode)
+        nx, nq, npar, nu = hi.nx, hi.nq, len(s.param_names), len(s.input_names)
+        t, x, p, u = tsym, s.x, s.p, s.u
+        quad = [mm.closed(e) for e in hi.quad_exprs]
+        f = ca.vertcat(mm.exprs["xdot"], *quad)
+        xa = ca.vertcat(x, hi.qsym)
+        args, argn = [t, xa, p, u], ["t", "x", "p", "u"]
+        self.f = ca.Function("f", args, [f], argn, ["f"])
+        g = mm.exprs["g"]
+        self.ng = g.shape[0]
+        gdot = ca.jtimes(g, xa, f) + ca.jacobian(g, t) if self.ng else ca.SX(0, 1)
+        self.g = ca.Function("g", args, [g, gdot], argn, ["g", "gdot"])
+        self.gjac = ca.Function("gjac", args, [g, ca.jacobian(g, xa), ca.jacobian(g, t),
+                                               ca.jacobian(g, p)], argn, ["g", "gx", "gt", "gp"])
+        self.resets = []
+        for r in mm.resets:
+            xp = ca.vertcat(r(t, x, p, u), hi.qsym)
+            self.resets.append(ca.Function("R", args, [xp, ca.jacobian(xp, xa), ca.jacobian(xp, p)],
+                                           argn, ["xp", "Rx", "Rp"]))
+        # Scaled ODEs for CVODES: x = nominal * xs.
+        n = ca.DM(hi.nominal)
+        xs, tau = ca.SX.sym("xs", nx + nq), ca.SX.sym("tau")
+        t0, h = ca.SX.sym("t0"), ca.SX.sym("h")
+        ode_chunk = self.f(t0 + tau, n * xs, p, u) / n
+        ode_part = h * self.f(t0 + h * tau, n * xs, p, u) / n
+        self.dae_chunk = {"x": xs, "t": tau, "p": ca.vertcat(p, t0), "u": u, "ode": ode_chunk}
+        self.dae_part = {"x": xs, "t": tau, "p": ca.vertcat(p, t0, h), "u": u, "ode": ode_part}
+        self.opts = dict(hi.solver_opts)
+        self._chunks, self._fwd, self._gmaps = {}, {}, {}
+        self.part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
+
+    def chunk(self, M, dt):
+        key = (M, dt)
+        if key not in self._chunks:
+            self._chunks[key] = ca.integrator("chunk", "cvodes", self.dae_chunk, 0.0,
+                                              [dt * (k + 1) for k in range(M)], self.opts)
+        return self._chunks[key]
+
+    def gmap(self, n):
+        if n not in self._gmaps:
+            self._gmaps[n] = self.g.map(n)
+        return self._gmaps[n]
+
+    def fwd(self, F, ns):
+        key = (id(F), ns)
+        if key not in self._fwd:
+            self._fwd[key] = F.forward(ns)
+        return self._fwd[key]
+
+
+class HybridIntegrator:
+    """Hybrid simulation with events and forward sensitivities on one compiled system.
+
+    Parameters
+    ----------
+    system : System from `assemble`.
+    dt : output grid spacing [s]; events are located between grid points.
+    quadratures : {name: SX integrand in model variables}; integrated as extra states.
+    rtol, atol : CVODES tolerances; atol applies to states scaled by their nominal values.
+    chunk : grid intervals per CVODES call between events.
+    event_tol : bracket width at which event location stops [s].
+    max_chain, chatter_count, chatter_window : chattering detection (see module doc).
+    max_events : a run stops with NumericalError beyond this many events.
+    """
+
+    def __init__(self, system: System, dt: float, *, quadratures: dict | None = None,
+                 rtol=1e-7, atol=1e-9, chunk=200, event_tol=1e-10, max_chain=8,
+                 chatter_count=40, chatter_window=1e-3, max_events=200000,
+                 max_num_steps=200000, solver_opts: dict | None = None):
+        if not dt > 0:
+            raise InputError(f"dt = {dt!r} s must be positive")
+        self.system, self.dt, self.chunk = system, float(dt), int(chunk)
+        self.quad_names = list(quadratures or {})
+        self.quad_exprs = [ca.SX(e) for e in (quadratures or {}).values()]
+        self.nq = len(self.quad_names)
+        self.qsym = ca.SX.sym("q", self.nq)
+        self.nx = len(system.state_names)
+        self.x_names = system.state_names + self.quad_names
+        self.nominal = np.concatenate([system.nominal, np.ones(self.nq)])
+        self.event_tol, self.max_chain = event_tol, max_chain
+        self.chatter_count, self.chatter_window = chatter_count, chatter_window
+        self.max_events = max_events
+        self.solver_opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_num_steps,
+                            **(solver_opts or {})}
+        self._fns: dict[tuple, _ModeFns] = {}
+
+    def fns(self, mode) -> _ModeFns:
+        mode = tuple(mode)
+        if mode not in self._fns:
+            self._fns[mode] = _ModeFns(self, mode)
+        return self._fns[mode]
+
+    def compile(self, modes=None):
+        """Build the functions of the given (default: all) modes now, not on first use."""
+        for m in modes or self.system.all_modes():
+            self.fns(m)
+
+    # ------------------------------------------------------------------------------------
+    def run(self, duration: float, *, x0=None, params=None, u=None, t0=0.0, mode=None,
+            sens=None, x0_sens=None) -> SimResult:
+        """Simulate `duration` seconds on the grid t0 + k dt.
+
+        x0 : state vector (numpy, length nx) or {name: value} over the defaults.
+        params : parameter vector or {name: value} over the defaults.
+        u : (nt, nu) input samples, held constant on [t_k, t_k+1).
+        mode : initial mode tuple (default: each fragment's initial mode).
+        sens : names of parameters and of initial states ('x0:<state name>') to
+               differentiate with respect to. x0_sens (nx, ns) overrides the initial
+               sensitivity (for initial states that depend on parameters).
+        """
+        s = self.system
+        nsteps = int(round(duration / self.dt))
+        if nsteps < 1 or abs(nsteps * self.dt - duration) > 1e-9 * max(1.0, duration):
+            raise InputError(f"duration {duration!r} s must be a positive multiple of dt = {self.dt} s")
+        tg = t0 + self.dt * np.arange(nsteps + 1)
+        p = params if isinstance(params, np.ndarray) else s.param_vector(params)
+        x = x0 if isinstance(x0, np.ndarray) else s.state_vector(x0)
+        x = np.concatenate([np.asarray(x, float), np.zeros(self.nq)])
+        nu = len(s.input_names)
+        if u is None:
+            if nu:
+                raise InputError(f"inputs {s.input_names} need samples (u)")
+            u = np.zeros((nsteps + 1, 0))
+        u = np.asarray(u, float).reshape(len(u), -1) if nu else np.zeros((nsteps + 1, 0))
+        if u.shape != (nsteps + 1, nu):
+            raise InputError(f"u has shape {u.shape}, expected ({nsteps + 1}, {nu})")
+        sens = list(sens or [])
+        ns = len(sens)
+        Ep = np.zeros((len(p), ns))
+        S = np.zeros((self.nx + self.nq, ns))
+        for k, name in enumerate(sens):
+            if name.startswith("x0:"):
+                if name[3:] not in s.state_names:
+                    raise InputError(f"sensitivity w.r.t. unknown state {name[3:]!r}")
+                S[s.state_names.index(name[3:]), k] = 1.0
+            elif name in s.param_names:
+                Ep[s.param_names.index(name), k] = 1.0
+            else:
+                raise InputError(f"sensitivity w.r.t. unknown parameter {name!r}")
+        if x0_sens is not None:
+            S[: self.nx] = x0_sens
+        run = _Run(self, tg, p, u, Ep, ns)
+        return run.go(x, S if ns else None, tuple(mode) if mode else s.initial_mode, sens)
+
+    def _value_sens(self, res: SimResult, name):
+        s = self.system
+        j = s.value_names.index(name)
+        out = np.empty((len(res.t), len(res.sens_names)))
+        Ep = np.zeros((len(res.params), len(res.sens_names)))
+        for k, n in enumerate(res.sens_names):
+            if n in s.param_names:
+                Ep[s.param_names.index(n), k] = 1.0
+        for mi, mode in enumerate(res.modes):
+            mm = s.mode_model(mode)
+            v = mm.exprs["values"][j]
+            fj = ca.Function("vj", [tsym, s.x, s.p, s.u],
+                             [ca.jacobian(v, s.x), ca.jacobian(v, s.p)])
+            for i in np.nonzero(res.mode_index == mi)[0]:
+                vx, vp = fj(res.t[i], res.x[i, : self.nx], res.params, res.u[i])
+                out[i] = np.array(vx) @ res.sens[i, : self.nx] + np.array(vp) @ Ep
+        return out
+
+
+class _Run:
+    """State of one simulation run (kept out of the integrator so it is reusable)."""
+
+    def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns):
+        self.hi, self.tg, self.p, self.u, self.Ep, self.ns = hi, tg, p, u, Ep, ns
+        self.n = hi.nominal
+        self.events: list[Event] = []
+        self.changes = collections.deque()
+        self.stats = {"chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
+
+    # ---- integration primitives ----------------------------------------------------------
+    def _call(self, F, what, t, **kw):
+        try:
+            return F(**kw)
+        except RuntimeError as e:
+            msg = str(e).splitlines()[-1][:160]
+            raise NumericalError(f"CVODES failed {what} near t = {t:.6f} s in mode "
+                                 f"{self.hi.system.mode_names(self.mode)}: {msg}; try a tighter "
+                                 "rtol, a smaller dt, or check the parameters") from None
+
+    def part(self, fn, ta, xa, tb, ua, Sa=None):
+        """Integrate from (ta, xa) to tb with input ua held; returns xb (and Sb)."""
+        self.stats["part_calls"] += 1
+        pp = np.concatenate([self.p, [ta, tb - ta]])
+        xs = xa / self.n
+        if Sa is None:
+            r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
+            return np.array(r["xf"]).ravel() * self.n
+        F = fn.fwd(fn.part, self.ns)
+        seeds_p = np.vstack([self.Ep, np.zeros((2, self.ns))])
+        r = self._call(F, "(sensitivities)", ta, x0=xs, p=pp, u=ua,
+                       fwd_x0=Sa / self.n[:, None], fwd_p=seeds_p, fwd_u=np.zeros((len(ua), self.ns)))
+        xb = np.array(self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)["xf"]).ravel()
+        Sb = np.array(r["fwd_xf"]) * self.n[:, None]
+        return xb * self.n, Sb
+
+    def guards(self, fn, t, x, ua):
+        if fn.ng == 0:
+            return np.zeros(0), np.zeros(0)
+        g, gd = fn.g(t, x, self.p, ua)
+        return np.array(g).ravel(), np.array(gd).ravel()
+
+    # ---- events --------------------------------------------------------------------------
+    def _fires_at_entry(self, g, gd):
+        idx = np.nonzero((g < 0) | ((g <= 0) & (gd < 0)))[0]
+        return int(idx[0]) if len(idx) else -1
+
+    def enter(self, t, x, W, dtau, ua, first_guard=None):
+        """Apply the reset of `first_guard` (if any), then resolve chained events at t.
+        W is the total derivative of x at the event (S- + f- dtau) or None."""
+        chain = 0
+        j = first_guard
+        while True:
+            fn = self.hi.fns(self.mode)
+            if j is None:
+                g, gd = self.guards(fn, t, x, ua)
+                j = self._fires_at_entry(g, gd)
+                if j < 0:
+                    return x, W
+                chained = True
+            else:
+                chained = chain > 0
+            chain += 1
+            if chain > self.hi.max_chain:
+                raise ChatteringError(
+                    f"chattering: more than {self.hi.max_chain} mode changes at the same instant "
+                    f"t = {t:.9f} s (last: {self.events[-1].mode_before} -> {self.events[-1].mode_after}"
+                    f" by {self.events[-1].guard}); the mode logic has no consistent mode here; "
+                    "check the guards and resets of the hybrid fragments")
+            hi_idx, guard = fn.mm.guard_list[j]
+            xp, Rx, Rp = fn.resets[j](t, x, self.p, ua)
+            xp = np.array(xp).ravel()
+            if W is not None:
+                W = np.array(Rx) @ W + np.array(Rp) @ self.Ep
+            before = self.hi.system.mode_names(self.mode)
+            m = list(self.mode)
+            m[hi_idx] = guard.target
+            self.mode = tuple(m)
+            gname = f"{guard.fragment.path}.{guard.name}" if guard.fragment.path else guard.name
+            self.events.append(Event(float(t), gname, before,
+                                     self.hi.system.mode_names(self.mode), chained))
+            self._count_change(t)
+            x, j = xp, None
+
+    def _count_change(self, t):
+        self.stats["events"] += 1
+        if self.stats["events"] > self.hi.max_events:
+            raise NumericalError(f"more than {self.hi.max_events} events by t = {t:.6f} s; "
+                                 "raise max_events or check the model for chattering")
+        dq = self.changes
+        dq.append(t)
+        while dq and dq[0] < t - self.hi.chatter_window:
+            dq.popleft()
+        if len(dq) > self.hi.chatter_count:
+            kinds = collections.Counter(e.guard for e in self.events[-len(dq):])
+            raise ChatteringError(
+                f"chattering: {len(dq)} mode changes between t = {dq[0]:.6f} s and {t:.6f} s "
+                f"(guards {dict(kinds)}); the hybrid model switches faster than it moves. Try: "
+                "check the friction/stop parameters and the forcing near that time, add "
+                "hysteresis, or raise chatter_count/chatter_window if this is physical")
+
+    def locate(self, fn, ta, xa, tb, ua, cands, ga, gb):
+        """Locate the earliest crossing among guards `cands` in (ta, tb].
+        Returns (te, x_minus, j) or None if no guard actually crosses."""
+        best = None
+        for j in cands:
+            a, fa = ta, ga[j]
+            b, fb = tb, gb[j]
+            if fb >= 0 or fa <= 0:
+                # A dip (both ends positive) or a start at zero: find a point on each side.
+                probe = self._probe(fn, ta, xa, tb, ua, j, ga[j], gb[j])
+                if probe is None:
+                    continue
+                (a, fa), (b, fb) = probe
+            if best is not None and a >= best[0]:
+                continue
+            xb = None
+            side, it = 0, 0
+            while b - a > self.hi.event_tol and it < 200:
+                it += 1
+                c = b - fb * (b - a) / (fb - fa)
+                if not (a < c < b):
+                    c = 0.5 * (a + b)
+                xc = self.part(fn, ta, xa, c, ua)
+                fc = self.guards(fn, c, xc, ua)[0][j]
+                if fc < 0:
+                    b, fb, xb = c, fc, xc
+                    if side == -1:
+                        fa *= 0.5
+                    side = -1
+                else:
+                    a, fa = c, fc
+                    if side == 1:
+                        fb *= 0.5
+                    side = 1
+            if xb is None:
+                xb = self.part(fn, ta, xa, b, ua)
+            if best is None or b < best[0]:
+                best = (b, xb, j)
+        return best
+
+    def _probe(self, fn, ta, xa, tb, ua, j, ga, gb):
+        """For an interval without a plain sign change, find a > 0 point then a < 0 one."""
+        ts = np.linspace(ta, tb, 9)[1:-1]
+        pos, neg = ((ta, ga) if ga > 0 else None), None
+        for c in ts:
+            fc = self.guards(fn, c, self.part(fn, ta, xa, c, ua), ua)[0][j]
+            if fc > 0:
+                pos = (c, fc)
+            elif fc < 0 and pos is not None:
+                neg = (c, fc)
+                break
+        if neg is None and gb < 0 and pos is not None:
+            neg = (tb, gb)
+        if pos is None or neg is None:
+            return None
+        return pos, neg
+
+    # ---- main loop -----------------------------------------------------------------------
+    def go(self, x, S, mode, sens_names):
+        hi, tg, ns = self.hi, self.tg, self.ns
+        nt, nxa = len(tg), hi.nx + hi.nq
+        X = np.empty((nt, nxa))
+        SS = np.empty((nt, nxa, ns)) if S is not None else None
+        modes, mode_idx = [], np.empty(nt, dtype=int)
+        self.mode = mode
+        wall = _time.perf_counter()
+
+        def mode_index():
+            if self.mode not in modes:
+                modes.append(self.mode)
+            return modes.index(self.mode)
+
+        # Entry check at the start: a guard already past its threshold fires now.
+        x, S = self.enter_with_sens(tg[0], x, S, None, self.u[0], None, None)
+        X[0], mode_idx[0] = x, mode_index()
+        if S is not None:
+            SS[0] = S
+        k, t_cur, on_grid = 0, tg[0], True
+        M = min(hi.chunk, nt - 1)
+        while k < nt - 1:
+            fn = hi.fns(self.mode)
+            if on_grid:
+                n_av = min(M, nt - 1 - k)
+                useg = self.u[k: k + M]
+                if len(useg) < M:
+                    useg = np.vstack([useg, np.repeat(self.u[-1:], M - len(useg), axis=0)])
+                F = fn.chunk(M, hi.dt)
+                pp = np.concatenate([self.p, [t_cur]])
+                self.stats["chunks"] += 1
+                r = self._call(F, "in a chunk", t_cur, x0=x / self.n, p=pp, u=useg.T)
+                Xc = (np.array(r["xf"]) * self.n[:, None]).T[:n_av]
+                hit = self._scan(fn, k, x, Xc)
+                n_acc = n_av if hit is None else hit
+                if n_acc:
+                    if S is not None:
+                        Fs = fn.fwd(F, ns)
+                        seeds_p = np.vstack([self.Ep, np.zeros((1, ns))])
+                        rs = self._call(Fs, "(sensitivities)", t_cur, x0=x / self.n, p=pp,
+                                        u=useg.T, fwd_x0=S / self.n[:, None], fwd_p=seeds_p,
+                                        fwd_u=np.zeros((useg.shape[1], M * ns)))
+                        fx = np.array(rs["fwd_xf"]).reshape(nxa, ns, M).transpose(2, 0, 1)
+                        SS[k + 1: k + 1 + n_acc] = fx[:n_acc] * self.n[None, :, None]
+                        S = SS[k + n_acc].copy()
+                    X[k + 1: k + 1 + n_acc] = Xc[:n_acc]
+                    mode_idx[k + 1: k + 1 + n_acc] = mode_index()
+                    k += n_acc
+                    x, t_cur = X[k].copy(), tg[k]
+                if hit is None:
+                    continue
+            # Advance over one interval [t_cur, tg[k+1]] with event checking.
+            tb, ua = tg[k + 1], self.u[k]
+            xb = self.part(fn, t_cur, x, tb, ua)
+            ga, gda = self.guards(fn, t_cur, x, ua)
+            gb, gdb = self.guards(fn, tb, xb, ua)
+            cands = list(np.nonzero(self._candidates(ga, gda, gb, gdb, tb - t_cur))[0]) \
+                if len(ga) else []
+            ev = self.locate(fn, t_cur, x, tb, ua, cands, ga, gb) if len(cands) else None
+            if ev is None:
+                if len(cands):
+                    self.stats["false_alarms"] += 1
+                if S is not None:
+                    _, S = self.part(fn, t_cur, x, tb, ua, S)
+                    SS[k + 1] = S
+                k += 1
+                x, t_cur, on_grid = xb, tb, True
+                X[k], mode_idx[k] = x, mode_index()
+                continue
+            te, xm, j = ev
+            if S is not None:
+                xm, Sm = self.part(fn, t_cur, x, te, ua, S)
+            else:
+                Sm = None
+            x, S = self.enter_with_sens(te, xm, Sm, fn, ua, j, None)
+            t_cur, on_grid = te, False
+        self.stats["wall_s"] = _time.perf_counter() - wall
+        return SimResult(tg, X, mode_idx, modes, self.events, self.p, self.u, hi,
+                         SS, list(sens_names), self.stats)
+
+    def enter_with_sens(self, te, xm, Sm, fn, ua, j, _):
+        """Event at te (guard j of fn's mode, or an entry check if j is None) with the
+        saltation update of the sensitivities."""
+        if Sm is None:
+            xp, _W = self.enter(te, xm, None, None, ua, j)
+            return xp, None
+        if j is None:
+            W = Sm.copy()
+            dtau = np.zeros((1, self.ns))
+            f_minus = None
+        else:
+            g, gx, gt, gp = fn.gjac(te, xm, self.p, ua)
+            gx, gt, gp = np.array(gx)[j], float(np.array(gt)[j, 0]), np.array(gp)[j]
+            f_minus = np.array(fn.f(te, xm, self.p, ua)).ravel()
+            den = gx @ f_minus + gt
+            if abs(den) < 1e-300:
+                raise NumericalError(f"event at t = {te:.9f} s: the guard touches zero without "
+                                     "crossing (g' = 0); its time has no sensitivity")
+            dtau = (-(gx @ Sm + gp @ self.Ep) / den).reshape(1, -1)
+            W = Sm + np.outer(f_minus, dtau)
+        xp, W = self.enter(te, xm, W, dtau, ua, j)
+        f_plus = np.array(self.hi.fns(self.mode).f(te, xp, self.p, ua)).ravel()
+        return xp, W - np.outer(f_plus, dtau)
+
+    def _candidates(self, ga, gda, gb, gdb, h):
+        """Guards that may cross in an interval: a sign change from >= 0 to < 0, or a
+        cubic Hermite interpolant that dips below zero between positive ends. Works on
+        (ng,) or (ng, n) arrays; returns the boolean mask."""
+        change = (ga >= 0) & (gb < 0)
+        # Hermite minimum for valleys (falling at a, rising at b).
+        valley = (ga > 0) & (gb > 0) & (gda < 0) & (gdb > 0)
+        if valley.any():
+            va = np.nonzero(valley)
+            ss = np.linspace(0, 1, 33)[:, None]
+            h00, h10 = 2 * ss**3 - 3 * ss**2 + 1, ss**3 - 2 * ss**2 + ss
+            h01, h11 = -2 * ss**3 + 3 * ss**2, ss**3 - ss**2
+            herm = (h00 * ga[va] + h10 * h * gda[va] + h01 * gb[va] + h11 * h * gdb[va])
+            dip = np.zeros_like(valley)
+            dip[va] = herm.min(axis=0) < 0
+            change = change | dip
+        return change
+
+    def _scan(self, fn, k, x, Xc):
+        """First interval of the chunk holding a candidate crossing (index), or None."""
+        if fn.ng == 0:
+            return None
+        n = len(Xc)
+        T = self.tg[k: k + n + 1]
+        XX = np.vstack([x[None, :], Xc])
+        U = self.u[k: k + n + 1]
+        g, gd = fn.gmap(n + 1)(T[None, :], XX.T, self.p, U.T)
+        g, gd = np.array(g), np.array(gd)
+        hit = self._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], self.hi.dt).any(axis=0)
+        idx = np.nonzero(hit)[0]
+        return int(idx[0]) if len(idx) else None

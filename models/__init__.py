@@ -1,0 +1,1 @@
+"""Shipped model files (TOML), installed as barrel_ocp.models."""
