@@ -311,6 +311,8 @@ def load_datak(path) -> ValveRecord:
         raise _err(p, "is not a regular file")
     with open(p, "rb") as fh:
         head = fh.read(4096)
+    if not head:
+        raise _err(p, "file is empty; expected a MATLAB v5 MAT file holding 'datak' (N x 3) or a CSV")
     if p.suffix.lower() in (".csv", ".txt"):
         raw = _read_csv(p)
     elif _is_v73(p, head):
@@ -318,7 +320,11 @@ def load_datak(path) -> ValveRecord:
     elif head.startswith(b"MATLAB"):
         raw = _read_mat(p)
     elif _looks_like_text(head):
-        raw = _read_csv(p)
+        try:
+            raw = _read_csv(p)
+        except InputError as exc:
+            problem = str(exc).split(": ", 1)[-1]
+            raise _err(p, f"is not a MAT file (no MATLAB header) and not a valid CSV ({problem})") from None
     else:
         raw = _read_mat(p)  # a v4 MAT file has no text header
     return record_from_array(raw, source=str(p))
@@ -695,15 +701,16 @@ class TrueValveParams:
     ramp-like, effectively lower gain and a different damping); the dead band makes the
     last ~db/K0 mm creep.  p(t) is the supply-pressure factor of the test rig (1 in
     steady operation).  Defaults are calibrated so that a +-0.5 mm step has a 63 % time
-    close to the thesis's K = 21.8 1/s, T = 3.2 ms (about 46 ms), +-0.25 mm is a little
-    faster and +-2 mm clearly slower.
+    close to the thesis's K = 21.8 1/s, T = 3.2 ms (about 46 ms), +-1 mm is a little
+    slower and +-2 mm clearly slower (rate limited), and a fit of the identified model to
+    the twelve Appendix 1 'fit' steps gives about K = 21.8, T = 3.2 ms.
     """
 
-    K0_per_s: float = 23.5
-    tau1_s: float = 0.0007
-    tau2_s: float = 0.0026
-    vmax_pos_mm_s: float = 42.0
-    vmax_neg_mm_s: float = 39.0
+    K0_per_s: float = 23.4
+    tau1_s: float = 0.0006
+    tau2_s: float = 0.00225
+    vmax_pos_mm_s: float = 64.0
+    vmax_neg_mm_s: float = 60.0
     deadband_mm_s: float = 0.25
 
     def as_dict(self) -> dict:
@@ -828,11 +835,15 @@ def make_valve_data(seed: int = 0) -> tuple[np.ndarray, dict]:
 
     The "true" valve (`TrueValveParams`, simulated by scipy RK45 with max step 1 ms,
     independent of the project's integrator): three stages -- first stage a fast lag
-    (0.7 ms), second stage a lag (2.6 ms), third-stage spool velocity proportional to the
-    second stage through a pilot-flow saturation (tanh, 42 mm/s opening +, 39 mm/s -) and a
-    smooth null dead band (0.25 mm/s, about 0.011 mm), inside a position loop of
-    small-signal gain 23.5 1/s.  Mid amplitudes (+-0.5 mm) behave close to K = 21.8 1/s,
-    T = 3.2 ms; +-0.25 mm is slightly faster, +-1 and +-2 mm are rate limited and slower.
+    (0.6 ms), second stage a lag (2.25 ms), third-stage spool velocity proportional to the
+    second stage through a pilot-flow saturation (tanh, 64 mm/s moving +, 60 mm/s moving -)
+    and a smooth null dead band (0.25 mm/s, about 0.011 mm), inside a position loop of
+    small-signal gain 23.4 1/s.  Mid amplitudes (+-0.5 mm) behave close to K = 21.8 1/s,
+    T = 3.2 ms (63 % time within a few % of the model's 46 ms); +-1 mm is a little slower
+    and +-2 mm (4 mm steps, rate limited) clearly slower.  A least-squares fit of
+    T x'' + x' = K (x_d - x) to the twelve Appendix 1 'fit' windows, started from the
+    measured state, lands near the thesis's K = 21.8, T = 3.2 ms; fits per amplitude differ
+    (the thesis's observation), most for +-2 mm (K about 19, T about 7 ms).
 
     Test-rig effects: power-up at t = 0 with the spool at -0.35 mm and the supply pressure
     building up (velocity factor 1 - 0.85 exp(-t/1.2 s)); a mechanical knock at 20.5 s and a
@@ -971,7 +982,7 @@ def write_datak(path, datak, overwrite: bool = False) -> Path:
         else:
             with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
                 fh.write("time_s,position_mm,demand_mm\n")
-                for a, b, c in arr:
+                for a, b, c in arr.tolist():  # Python floats: shortest round-trip repr
                     fh.write(f"{a!r},{b!r},{c!r}\n")
         umask = os.umask(0)
         os.umask(umask)
@@ -999,6 +1010,9 @@ def _main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--overwrite", action="store_true")
     args = ap.parse_args(argv)
     try:
+        out = Path(args.out)
+        if out.exists() and not args.overwrite:  # before the few seconds of generation
+            raise _err(out, "file exists; refusing to overwrite it (pass --overwrite)")
         datak, desc = make_valve_data(args.seed)
         p = write_datak(args.out, datak, overwrite=args.overwrite)
     except InputError as exc:

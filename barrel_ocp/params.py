@@ -1,0 +1,197 @@
+"""Model files: reading, unit conversion to SI, validation against the system's declared
+parameters, and writing.
+
+A model file is TOML. Parameters live under `[parameters.<fragment path>]`, each an inline
+table `{ value = ..., unit = "...", source = "..." }`; the value is converted from its unit
+to the unit the fragment declares (deg -> rad, mm -> m, bar -> Pa, km/h -> m/s, ...).
+Other top-level tables (options, cases, objective) belong to the system that reads them.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+# (file unit, declared unit) -> factor.
+_CONVERT = {
+    ("deg", "rad"): math.pi / 180, ("mm", "m"): 1e-3, ("bar", "Pa"): 1e5, ("MPa", "Pa"): 1e6,
+    ("km/h", "m/s"): 1 / 3.6, ("mm/Pa", "m/Pa"): 1e-3, ("mm per rad/s", "m per rad/s"): 1e-3,
+    ("l/min", "m^3/s"): 1e-3 / 60, ("Hz", "rad/s"): 2 * math.pi, ("deg/s", "rad/s"): math.pi / 180,
+}
+
+
+@dataclass
+class ModelFile:
+    """A parsed model file: SI parameter values by full name, their sources, the rest."""
+
+    path: str
+    data: dict
+    params: dict = field(default_factory=dict)      # full name -> (value, unit as written)
+    sources: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.data.get("model", {}).get("name", Path(self.path).stem)
+
+    def section(self, key, default=None):
+        return self.data.get(key, {} if default is None else default)
+
+    def values_for(self, system) -> dict:
+        """{full name: SI value} for the parameters `system` declares; unknown names in the
+        file are refused, and units converted."""
+        out, unknown = {}, []
+        for full, (value, unit) in self.params.items():
+            v = system.var_by_name.get(full)
+            if v is None or v.kind != "parameter":
+                unknown.append(full)
+                continue
+            out[full] = convert(value, unit, v.unit, f"{self.path}: {full}")
+        if unknown:
+            raise InputError(f"{self.path}: unknown parameter(s) {', '.join(sorted(unknown))} "
+                             f"(this model has: {', '.join(system.param_names)})")
+        return out
+
+    def param_vector(self, system, overrides: dict | None = None) -> np.ndarray:
+        vals = self.values_for(system)
+        vals.update(overrides or {})
+        missing = [n for n in system.param_names
+                   if n not in vals and system.var_by_name[n].default is None]
+        if missing:
+            raise InputError(f"{self.path}: no value for parameter(s) {', '.join(missing)}")
+        try:
+            return system.param_vector(vals)
+        except InputError as e:
+            raise InputError(f"{self.path}: {e}") from None
+
+
+def convert(value, unit: str, to_unit: str, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: value {value!r} is not a number")
+    if not math.isfinite(value):
+        raise InputError(f"{where}: value {value!r} is not finite")
+    if unit in ("", to_unit) or unit is None:
+        return float(value)
+    f = _CONVERT.get((unit, to_unit))
+    if f is None:
+        raise InputError(f"{where}: cannot convert unit {unit!r} to {to_unit!r}")
+    return float(value) * f
+
+
+def shipped(name: str) -> Path:
+    """Path of a model file shipped with the package (e.g. 'elevation_axis')."""
+    p = resources.files("barrel_ocp.models").joinpath(f"{name}.toml")
+    return Path(str(p))
+
+
+def load_model(path) -> ModelFile:
+    """Read a model file given by path, or by the name of a shipped model."""
+    p = Path(path)
+    if not p.suffix and not p.exists():
+        p = shipped(str(path))
+    if not p.is_file():
+        raise InputError(f"model file {path} not found")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{p}: malformed TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a text (UTF-8 TOML) file") from None
+    mf = ModelFile(str(p), data)
+    _collect(mf, data.get("parameters", {}), "")
+    return mf
+
+
+def _collect(mf, table, prefix):
+    if not isinstance(table, dict):
+        raise InputError(f"{mf.path}: [parameters{'.' + prefix if prefix else ''}] must be a table")
+    for k, v in table.items():
+        full = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict) and "value" in v:
+            extra = set(v) - {"value", "unit", "source", "doc", "note"}
+            if extra:
+                raise InputError(f"{mf.path}: parameter {full} has unknown keys {sorted(extra)}")
+            mf.params[full] = (v["value"], v.get("unit", ""))
+            mf.sources[full] = v.get("source", "")
+            convert(v["value"], "", "", f"{mf.path}: {full}")   # a number?
+        elif isinstance(v, dict):
+            _collect(mf, v, full)
+        else:
+            raise InputError(f"{mf.path}: parameter {full} must be a table "
+                             "{ value = ..., unit = \"...\", source = \"...\" }")
+
+
+def with_values(mf: ModelFile, updates: dict, source: str) -> dict:
+    """A copy of the model file's data with parameters {full name: SI value} replaced
+    (written in the declared SI unit, with `source`)."""
+    data = copy.deepcopy(mf.data)
+    for full, (value, unit) in updates.items():
+        t = data.setdefault("parameters", {})
+        *path, leaf = full.split(".")
+        for k in path:
+            t = t.setdefault(k, {})
+        t[leaf] = {"value": float(value), "unit": unit, "source": source}
+    return data
+
+
+# ---- a small TOML writer for the files this project writes -------------------------------
+def _fmt(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_key(k)} = {_fmt(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v)} to TOML")
+
+
+def _key(k):
+    return k if k.replace("_", "").replace("-", "").isalnum() else _fmt(k)
+
+
+def dumps_toml(data: dict) -> str:
+    """TOML text for nested tables whose leaves are scalars, arrays or inline tables
+    (parameter entries are recognised by their 'value' key)."""
+    lines = []
+
+    def table(t, name):
+        scalars = {k: v for k, v in t.items()
+                   if not (isinstance(v, dict) and "value" not in v)
+                   and not (isinstance(v, list) and v and all(isinstance(x, dict) for x in v))}
+        if scalars or not name:
+            if name:
+                lines.append(f"\n[{name}]")
+            for k, v in scalars.items():
+                lines.append(f"{_key(k)} = {_fmt(v)}")
+        for k, v in t.items():
+            sub = f"{name}.{_key(k)}" if name else _key(k)
+            if isinstance(v, dict) and "value" not in v:
+                table(v, sub)
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                for item in v:
+                    lines.append(f"\n[[{sub}]]")
+                    for kk, vv in item.items():
+                        lines.append(f"{_key(kk)} = {_fmt(vv)}")
+
+    table(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def write_toml(path, data: dict, overwrite=True):
+    p = Path(path)
+    if p.exists() and not overwrite:
+        raise InputError(f"{p} exists; refusing to overwrite it")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(dumps_toml(data), encoding="utf-8")
