@@ -183,7 +183,7 @@ def _validate_matrix(arr, source: str, var: str = "datak") -> np.ndarray:
         raise _err(
             source,
             f"time column of '{var}' is not strictly increasing at row {k + 2} (1-based): "
-            f"t = {t[k + 1]!r} after t = {t[k]!r}",
+            f"t = {float(t[k + 1])!r} after t = {float(t[k])!r}",
         )
     h = float(np.median(dt))
     tol = SAMPLING_REL_TOL * h
