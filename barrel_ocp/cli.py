@@ -75,6 +75,16 @@ def build_parser():
     f.add_argument("--out", default="out/friction-cases", help="output directory (default: out/friction-cases)")
     f.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
     f.set_defaults(func=cmd_friction_cases)
+    # The other jobs register their own sub-commands (one module each, CLI layer only).
+    import importlib
+    for mod in ("cli_simulate", "cli_identify", "cli_bode", "cli_tune"):
+        try:
+            m = importlib.import_module(f".{mod}", __package__)
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}.{mod}":
+                raise
+            continue
+        m.register(sub)
     return p
 
 

@@ -130,3 +130,25 @@ class TrunnionJoint(Fragment):
         self.guard("stop+", "release", Tc + Tstar, "slip-")
         self.guard("stop-", "release", Tc - Tstar, "slip+")
         self.output("joint_torque", bb.tau)
+
+
+class Unbalance(Fragment):
+    """Unbalance torque of a barrel pivoted off its centre of mass (thesis 2.21-2.22,
+    spec section 5): T_u = m_b (a_n + g cos(kappa)) l_g cos(theta), acting against
+    elevation, with a_n the trunnion's vertical acceleration and kappa the hull pitch.
+
+    Parameters: m_b [kg], l_g [m], g [m/s^2]. Ports: flange (rotational, the barrel:
+    theta = flange.phi is absolute), SIGNAL 'a_n' [m/s^2] and 'kappa' [rad].
+    """
+
+    def __init__(self, name="unbalance", doc=""):
+        from ..core import SIGNAL
+        super().__init__(name, doc or self.__doc__)
+        m = self.parameter("m_b", "kg", doc="barrel mass", bounds=POS)
+        lg = self.parameter("l_g", "m", doc="pivot to centre of mass", bounds=POS)
+        g = self.parameter("g", "m/s^2", doc="gravity", bounds=POS)
+        f = self.port("flange", ROTATIONAL)
+        a_n, kappa = self.port("a_n", SIGNAL), self.port("kappa", SIGNAL)
+        Tu = m * (a_n.value + g * ca.cos(kappa.value)) * lg * ca.cos(f.phi)
+        self.equation(f.tau - Tu, "unbalance torque (2.22)")
+        self.output("T_u", Tu)

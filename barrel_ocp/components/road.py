@@ -536,3 +536,38 @@ def parse_hull(spec: str) -> Hull:
         if length is not None:
             return RigidHull(length)
     raise InputError(f"hull {text!r} not understood; allowed forms: {', '.join(HULL_FORMS)}")
+
+
+# --------------------------------------------------------------------------- fragment
+
+
+def road_source(name="road", profile=None, hull=None):
+    """The road/hull disturbance fragment (spec section 2).
+
+    The fragment prescribes the hull's pitch, rate and acceleration on its ROTATIONAL
+    flange 'flange' exactly and gives SIGNAL ports 'a_n' (vertical trunnion acceleration
+    [m/s^2]) and 'kappa' (hull pitch [rad]) to the unbalance torque (2.22).
+    Parameters: speed [m/s]; amplitude [m] and wavelength [m] of the sine road (declared
+    for every profile so one model file serves all; used by the sine only).
+    `profile` is a RoadProfile or None for the sine built on those parameters.
+    """
+
+    from ..core import SIGNAL
+    from ..core import time as t
+    from .mechanics import MotionSource
+
+    def motion(frag):
+        v = frag.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))
+        le = frag.parameter("amplitude", "m", doc="sine road amplitude", bounds=(0, 10))
+        lam = frag.parameter("wavelength", "m", doc="sine road wavelength", bounds=(1e-3, 1e6))
+        prof = profile if profile is not None else SineRoad(le, lam)
+        hl = hull if hull is not None else prof.default_hull()
+        m = hull_motion(prof, hl, v, t)
+        return {"theta": m["theta_h"], "omega": m["omega_h"], "alpha": m["alpha_h"],
+                "a_n": m["a_n"], "height": m["y"]}
+
+    frag = MotionSource(name, motion, doc=road_source.__doc__)
+    a_n, kappa = frag.port("a_n", SIGNAL), frag.port("kappa", SIGNAL)
+    frag.equation(a_n.value - frag.outputs["a_n"], "trunnion vertical acceleration")
+    frag.equation(kappa.value - frag.outputs["theta"], "hull pitch")
+    return frag
