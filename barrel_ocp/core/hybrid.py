@@ -323,44 +323,70 @@ class _Run:
         return np.array(g).ravel(), np.array(gd).ravel()
 
     # ---- events --------------------------------------------------------------------------
-    def _fires_at_entry(self, g, gd):
-        idx = np.nonzero((g < 0) | ((g <= 0) & (gd < 0)))[0]
-        return int(idx[0]) if len(idx) else -1
+    def gtol(self, fn, t, x, ua):
+        """Per-guard noise level: what a state error of atol (times each state's nominal
+        value) does to the guard. Within it a guard counts as zero."""
+        if fn.ng == 0:
+            return np.zeros(0)
+        gx = np.array(fn.gjac(t, x, self.p, ua)[1])
+        return self.hi.solver_opts["abstol"] * (np.abs(gx) @ self.n)
+
+    def _fires_at_entry(self, g, gd, tol):
+        """(guard index, 'violated' | 'grazing') of the first guard that fires on entry:
+        already negative beyond its noise level, or at zero (within it) and falling;
+        (-1, None) if none."""
+        for j in range(len(g)):
+            if g[j] < -tol[j]:
+                return j, "violated"
+            if g[j] <= tol[j] and gd[j] < 0:
+                return j, "grazing"
+        return -1, None
 
     def enter(self, t, x, W, dtau, ua, first_guard=None):
         """Apply the reset of `first_guard` (if any), then resolve chained events at t.
-        W is the total derivative of x at the event (S- + f- dtau) or None."""
-        chain = 0
-        j = first_guard
+        W is the total derivative of x at the event (S- + f- dtau) or None.
+
+        A chain that would return to a mode it already visited at this instant stops
+        where it is if the blocked transition only grazes its guard (g = 0, falling: a
+        boundary decided by rounding, as at a breakaway where the slip acceleration is
+        zero to machine precision); if the guard is clearly violated the modes have no
+        consistent choice and the run stops with a ChatteringError."""
+        chain, visited, j, kind = 0, [self.mode], first_guard, "crossing"
         while True:
             fn = self.hi.fns(self.mode)
             if j is None:
                 g, gd = self.guards(fn, t, x, ua)
-                j = self._fires_at_entry(g, gd)
+                j, kind = self._fires_at_entry(g, gd, self.gtol(fn, t, x, ua))
                 if j < 0:
                     return x, W
-                chained = True
-            else:
-                chained = chain > 0
+            hi_idx, guard = fn.mm.guard_list[j]
+            m = list(self.mode)
+            m[hi_idx] = guard.target
+            target = tuple(m)
+            if chain and target in visited:
+                if kind == "grazing":
+                    self.stats["grazing_stops"] = self.stats.get("grazing_stops", 0) + 1
+                    return x, W
+                raise ChatteringError(
+                    f"chattering: no consistent mode at t = {t:.9f} s: the chain "
+                    + " -> ".join(self.hi.system.mode_names(v) for v in visited + [target])
+                    + f" returns to a mode whose guard {guard.name} is violated; check the "
+                    "guards and resets of the hybrid fragments")
             chain += 1
             if chain > self.hi.max_chain:
                 raise ChatteringError(
                     f"chattering: more than {self.hi.max_chain} mode changes at the same instant "
-                    f"t = {t:.9f} s (last: {self.events[-1].mode_before} -> {self.events[-1].mode_after}"
-                    f" by {self.events[-1].guard}); the mode logic has no consistent mode here; "
-                    "check the guards and resets of the hybrid fragments")
-            hi_idx, guard = fn.mm.guard_list[j]
+                    f"t = {t:.9f} s; the mode logic has no consistent mode here")
             xp, Rx, Rp = fn.resets[j](t, x, self.p, ua)
             xp = np.array(xp).ravel()
             if W is not None:
                 W = np.array(Rx) @ W + np.array(Rp) @ self.Ep
             before = self.hi.system.mode_names(self.mode)
-            m = list(self.mode)
-            m[hi_idx] = guard.target
-            self.mode = tuple(m)
+            self.mode = target
+            visited.append(target)
             gname = f"{guard.fragment.path}.{guard.name}" if guard.fragment.path else guard.name
             self.events.append(Event(float(t), gname, before,
-                                     self.hi.system.mode_names(self.mode), chained))
+                                     self.hi.system.mode_names(self.mode), chain > 1))
             self._count_change(t)
             x, j = xp, None
 
@@ -388,7 +414,7 @@ class _Run:
         for j in cands:
             a, fa = ta, ga[j]
             b, fb = tb, gb[j]
-            if fb >= 0 or fa <= 0:
+            if fb >= 0 or fa <= 0:      # a dip, or a start at zero (within noise)
                 # A dip (both ends positive) or a start at zero: find a point on each side.
                 probe = self._probe(fn, ta, xa, tb, ua, j, ga[j], gb[j])
                 if probe is None:
@@ -415,8 +441,9 @@ class _Run:
                     if side == 1:
                         fb *= 0.5
                     side = 1
-            if xb is None:
-                xb = self.part(fn, ta, xa, b, ua)
+            # Step past the root by event_tol so the guard is negative beyond rounding.
+            b = min(b + self.hi.event_tol, tb)
+            xb = self.part(fn, ta, xa, b, ua)
             if best is None or b < best[0]:
                 best = (b, xb, j)
         return best
@@ -495,8 +522,8 @@ class _Run:
             xb = self.part(fn, t_cur, x, tb, ua)
             ga, gda = self.guards(fn, t_cur, x, ua)
             gb, gdb = self.guards(fn, tb, xb, ua)
-            cands = list(np.nonzero(self._candidates(ga, gda, gb, gdb, tb - t_cur))[0]) \
-                if len(ga) else []
+            cands = list(np.nonzero(self._candidates(
+                ga, gda, gb, gdb, tb - t_cur, self.gtol(fn, t_cur, x, ua)))[0]) if len(ga) else []
             ev = self.locate(fn, t_cur, x, tb, ua, cands, ga, gb) if len(cands) else None
             if ev is None:
                 if len(cands):
@@ -543,11 +570,13 @@ class _Run:
         f_plus = np.array(self.hi.fns(self.mode).f(te, xp, self.p, ua)).ravel()
         return xp, W - np.outer(f_plus, dtau)
 
-    def _candidates(self, ga, gda, gb, gdb, h):
-        """Guards that may cross in an interval: a sign change from >= 0 to < 0, or a
-        cubic Hermite interpolant that dips below zero between positive ends. Works on
-        (ng,) or (ng, n) arrays; returns the boolean mask."""
-        change = (ga >= 0) & (gb < 0)
+    def _candidates(self, ga, gda, gb, gdb, h, tol):
+        """Guards that may cross in an interval: a sign change from >= 0 (within the
+        noise level `tol`) to < 0, or a cubic Hermite interpolant that dips below zero
+        between positive ends. Works on (ng,) or (ng, n) arrays; returns the mask."""
+        if ga.ndim == 2:
+            tol = tol[:, None]
+        change = (ga >= -tol) & (gb < 0)
         # Hermite minimum for valleys (falling at a, rising at b).
         valley = (ga > 0) & (gb > 0) & (gda < 0) & (gdb > 0)
         if valley.any():
@@ -571,6 +600,7 @@ class _Run:
         U = self.u[k: k + n + 1]
         g, gd = fn.gmap(n + 1)(T[None, :], XX.T, self.p, U.T)
         g, gd = np.array(g), np.array(gd)
-        hit = self._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], self.hi.dt).any(axis=0)
+        tol = self.gtol(fn, T[0], x, U[0])
+        hit = self._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], self.hi.dt, tol).any(axis=0)
         idx = np.nonzero(hit)[0]
         return int(idx[0]) if len(idx) else None

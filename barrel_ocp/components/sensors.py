@@ -1,0 +1,115 @@
+"""Sensors: rate gyroscopes, the barrel angle sensor and the load-pressure transducer
+(thesis Sections 2.2.2, 3.1 and 5.1; spec sections 3 and 6).
+
+Sensors take no load: a gyro or angle sensor puts no torque on the flange it is attached
+to (flange.tau = 0), a pressure transducer draws no flow (q = 0). Their readings leave on
+SIGNAL ports ('value'); a sensor's output port value is defined by the sensor's equation.
+
+Initial states: `gyro_initial_state` gives the gyro states for a start without a
+transient (see there).
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from ..core import HYDRAULIC, ROTATIONAL, SIGNAL, Fragment
+
+POS = (0.0, float("inf"))
+STRICT_POS = (5e-324, float("inf"))   # > 0: the smallest positive double is allowed
+
+
+class Gyro(Fragment):
+    """Rate gyroscope measuring the absolute rate `w` of the flange it is attached to,
+    through the second-order low pass (thesis Section 3.1, Appendix 3; spec section 6)
+
+        G(s) = wn^2 / (s^2 + 2 zeta wn s + wn^2),   y'' + 2 zeta wn y' + wn^2 y = wn^2 w.
+
+    Parameters: wn [rad/s] natural frequency (thesis 2 pi 30 rad/s); zeta [-] damping ratio
+    (thesis 0.707; Section 3.1 text says 0.7, Appendix 3 has 0.707).
+    States: y [rad/s] the measured rate; ydot [rad/s^2] its derivative.
+    Ports: flange (rotational; tau = 0, the gyro carries no load; it reads the flange's
+    absolute rate potential w), out (signal, value = y [rad/s]).
+    Outputs: rate (= y).
+    """
+
+    def __init__(self, name="gyro", doc=""):
+        super().__init__(name, doc or self.__doc__)
+        wn = self.parameter("wn", "rad/s", doc="gyro natural frequency", bounds=STRICT_POS,
+                            source="thesis 3.1, App. 3: wn = 30*2*pi")
+        z = self.parameter("zeta", "", doc="gyro damping ratio", bounds=POS,
+                           source="thesis App. 3: z = 0.707")
+        y = self.state("y", "rad/s", doc="measured rate")
+        yd = self.state("ydot", "rad/s^2", doc="derivative of the measured rate")
+        f = self.port("flange", ROTATIONAL)
+        out = self.port("out", SIGNAL)
+        self.equation(f.tau, "no load")
+        self.equation(self.der(y) - yd, "gyro kinematics")
+        self.equation(self.der(yd) - (wn**2 * (f.w - y) - 2 * z * wn * yd), "gyro dynamics")
+        self.equation(out.value - y, "gyro reading")
+        self.output("rate", y)
+
+
+def gyro_initial_state(rate0, accel0, wn, zeta, prefix: str = "") -> dict:
+    """Gyro states at t = 0 that start it without a transient.
+
+    For an input of rate `rate0` [rad/s] changing at `accel0` [rad/s^2] this is the gyro's
+    steady state on the ramp w(t) = rate0 + accel0 t: the measured rate lags by the
+    ramp error 2 zeta accel0 / wn, so
+
+        y(0) = rate0 - 2 zeta accel0 / wn,   ydot(0) = accel0,
+
+    and then der(ydot) = 0 and der(y) = der(w) exactly. With accel0 = 0 it is the static
+    steady state y = rate0, ydot = 0 (all derivatives zero). Pure arithmetic: works on
+    floats and on casadi SX/MX (to differentiate the initial state). Keys are the state
+    names 'y', 'ydot', prefixed by `prefix + '.'` when `prefix` is given (e.g. the gyro's
+    path 'gyro_b' gives 'gyro_b.y').
+    """
+    out = {"y": rate0 - 2 * zeta * accel0 / wn, "ydot": accel0}
+    return {f"{prefix}.{k}" if prefix else k: v for k, v in out.items()}
+
+
+class AngleSensor(Fragment):
+    """Barrel angle sensor (inclinometer/encoder) measuring the absolute angle `phi` of the
+    flange it is attached to (thesis Section 3.1; spec section 6).
+
+    Ideal by default. Parameter: q [rad] quantisation step, q = 0 switches quantisation off
+    (the spec's default in continuous simulation: put q = 0 in the model file). With q > 0
+    the reading is q * round(phi / q) (round half up), built from casadi floor/if_else and
+    NO events: the reading is then a staircase, the right-hand side jumps at every
+    quantum without the integrator knowing (CVODES gets through by rejected steps, so
+    runs get slower), and sensitivities see a zero derivative of the reading
+    (no saltation at the jumps). Use q > 0 for a look at quantisation in simulation only,
+    never for gradient-based identification or tuning.
+    Ports: flange (rotational; tau = 0, no load), out (signal, value = reading [rad]).
+    Outputs: angle (the reading).
+    """
+
+    def __init__(self, name="angle_sensor", doc=""):
+        super().__init__(name, doc or self.__doc__)
+        q = self.parameter("q", "rad", doc="quantisation step (0 = off)", bounds=POS,
+                           source="spec 6: optional quantisation, off by default")
+        f = self.port("flange", ROTATIONAL)
+        out = self.port("out", SIGNAL)
+        q_safe = ca.if_else(q > 0, q, 1.0)
+        reading = ca.if_else(q > 0, q * ca.floor(f.phi / q_safe + 0.5), f.phi)
+        self.equation(f.tau, "no load")
+        self.equation(out.value - reading, "angle reading")
+        self.output("angle", reading)
+
+
+class LoadPressure(Fragment):
+    """Load-pressure transducer: p_L = p_a - p_b [Pa] (thesis 2.2.2, Fig. 34; spec 3).
+
+    No parameters and no states: the transducer is ideal (its gain lives in the controller's
+    k_pf). Ports: a, b (hydraulic, zero flow: the transducer draws no oil), out (signal,
+    value = p_a - p_b [Pa]). Outputs: p_L.
+    """
+
+    def __init__(self, name="load_pressure", doc=""):
+        super().__init__(name, doc or self.__doc__)
+        a, b = self.port("a", HYDRAULIC), self.port("b", HYDRAULIC)
+        out = self.port("out", SIGNAL)
+        self.equation(a.q, "no flow at a")
+        self.equation(b.q, "no flow at b")
+        self.equation(out.value - (a.p - b.p), "load pressure")
+        self.output("p_L", a.p - b.p)

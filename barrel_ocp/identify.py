@@ -1,0 +1,650 @@
+"""Servo-valve identification: the spool gain K [1/s] and time constant T [s] of
+T x3'' + x3' = K (x_d - x3) from LVDT step tests (thesis Sections 2.2.1, 4.1.1, Appendix 1;
+spec section 10).
+
+Cost (2.2): the sum over samples of (model - measured spool position)^2 [mm^2], per window;
+`cost` below is that sum averaged over the fitted windows, as the thesis's ``el = ee/12``.
+Every window is simulated by the project's `HybridIntegrator` from the measured state at
+its step instant (`Window.x0_mm`, `Window.v0_mm_s`) with its actual demand signal (held
+per sample), so steps from -I to +I are modelled as recorded.
+
+Speed: all windows go into ONE integrator run (`barrel_ocp.systems.valve_rig`: one valve per
+window, all sharing `valve.K`, `valve.T`), and one run with forward sensitivities w.r.t.
+K and T gives every residual and its exact Jacobian.
+
+Methods
+-------
+gradient  Levenberg-Marquardt (Gauss-Newton with Marquardt damping and a trust region) in
+          log K, log T (so K, T stay positive and a far start such as K = 10, T = 0.01
+          converges), exact sensitivities from the integrator. Default start: a data-driven
+          guess from the measured 63 % times (no simulation); any start may be given.
+grid      the thesis's direct search (default K 21:0.1:23, T 0.002:0.0002:0.004), one
+          integrator run per grid point serving all windows (``per_window=True``: one run
+          per grid point AND window, as the thesis's m-file does).
+
+Uncertainty: 95 % intervals from the Jacobian at the optimum, cov = s^2 (J^T J)^-1 with
+s^2 = SSE / (m - 2) and the Student t quantile for m - 2 degrees of freedom, m the number
+of residual samples. They assume white, independent measurement errors; with model
+mismatch (the real valve is richer than the model) the residuals are correlated and the
+intervals are optimistic: they measure how well the data pin K and T down, not how well
+the model represents the valve. Compare the per-amplitude fits for the latter.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy import stats
+
+from . import valvedata as vd
+from .core import HybridIntegrator
+from .errors import InputError, NumericalError
+from .systems import valve_rig
+
+__all__ = [
+    "THESIS_GRID", "THESIS_RESULT", "DEFAULT_START", "FAR_START",
+    "RigSimulator", "Identification", "FitResult", "GridResult",
+    "parse_grid", "grid_axes", "initial_guess", "amplitude_of", "identify", "load_windows",
+]
+
+#: The thesis's search grid (Appendix 1): ((Kmin, Kstep, Kmax), (Tmin, Tstep, Tmax)).
+THESIS_GRID = ((21.0, 0.1, 23.0), (0.002, 0.0002, 0.004))
+#: The thesis's identification result (Section 4.1.1).
+THESIS_RESULT = {"K": vd.NOMINAL_K, "T": vd.NOMINAL_T}
+#: "auto": a data-driven start from the measured 63 % times.
+DEFAULT_START = "auto"
+#: The far start point the issue requires to converge.
+FAR_START = (10.0, 0.01)
+
+_LOG_BOUNDS = np.log(np.array([[1e-2, 1e4], [1e-6, 1.0]]))  # rows K, T: [lo, hi]
+
+
+# ------------------------------------------------------------------------------ simulation
+
+
+class RigSimulator:
+    """The valve rig with `n_valves` windows in one system and its integrator.
+
+    `run(K, T, x0_mm, v0_mm_s, demand_mm, sens)` simulates W <= n_valves windows of
+    `n_samples` samples (grid spacing `dt` s) at once and returns the spool positions [mm]
+    (n_samples, W) and, with `sens`, their derivatives w.r.t. (K, T) [mm per 1/s, mm per
+    s] (n_samples, W, 2). Unused valves sit at rest with zero demand.
+    """
+
+    def __init__(self, n_valves: int, n_samples: int, dt: float, model="elevation_axis", *,
+                 rtol: float = 1e-7, atol: float = 1e-9, warm: bool = True):
+        if n_samples < 2:
+            raise InputError(f"a window needs at least 2 samples, got {n_samples}")
+        self.n_valves, self.n_samples, self.dt = int(n_valves), int(n_samples), float(dt)
+        t0 = _time.perf_counter()
+        self.system = s = valve_rig.build(self.n_valves)
+        self.base = s.param_vector(valve_rig.valve_values(model))
+        self.iK = s.param_names.index("valve.K")
+        self.iT = s.param_names.index("valve.T")
+        self.ix3 = np.array([s.state_names.index(f"{valve_rig.valve_name(i)}.x3")
+                             for i in range(self.n_valves)])
+        self.iv3 = np.array([s.state_names.index(f"{valve_rig.valve_name(i)}.v3")
+                             for i in range(self.n_valves)])
+        self.iu = np.array([s.input_names.index(f"{valve_rig.demand_name(i)}.x_d_mm")
+                            for i in range(self.n_valves)])
+        self.integrator = HybridIntegrator(s, self.dt, chunk=self.n_samples - 1, rtol=rtol,
+                                           atol=atol)
+        self.duration = (self.n_samples - 1) * self.dt
+        self.runs = 0
+        if warm:  # compile the CVODES functions (nominal and forward) now
+            z = np.zeros(1)
+            self.run(self.base[self.iK], self.base[self.iT], z, z,
+                     np.zeros((self.n_samples, 1)), sens=True)
+            self.runs = 0
+        self.build_s = _time.perf_counter() - t0
+
+    def params(self, K: float, T: float) -> np.ndarray:
+        p = self.base.copy()
+        p[self.iK], p[self.iT] = float(K), float(T)
+        return p
+
+    def run(self, K, T, x0_mm, v0_mm_s, demand_mm, sens=False):
+        demand_mm = np.asarray(demand_mm, float)
+        W = demand_mm.shape[1]
+        if W > self.n_valves or demand_mm.shape[0] != self.n_samples:
+            raise InputError(f"rig simulator: demand of shape {demand_mm.shape}; at most "
+                             f"({self.n_samples}, {self.n_valves})")
+        if not (K > 0 and T > 0 and math.isfinite(K) and math.isfinite(T)):
+            raise InputError(f"valve K = {K!r} 1/s and T = {T!r} s must be positive and finite")
+        s = self.system
+        x = np.zeros(len(s.state_names))
+        x[self.ix3[:W]] = 1e-3 * np.asarray(x0_mm, float)
+        x[self.iv3[:W]] = 1e-3 * np.asarray(v0_mm_s, float)
+        u = np.zeros((self.n_samples, len(s.input_names)))
+        u[:, self.iu[:W]] = demand_mm
+        self.runs += 1
+        res = self.integrator.run(self.duration, x0=x, params=self.params(K, T), u=u,
+                                  sens=list(valve_rig.IDENTIFIED) if sens else None)
+        y = 1e3 * res.x[:, self.ix3[:W]]
+        if not sens:
+            return y, None
+        return y, 1e3 * res.sens[:, self.ix3[:W], :]
+
+
+# ------------------------------------------------------------------------------ results
+
+
+@dataclass
+class FitResult:
+    """A least-squares fit (gradient method) or a grid search result."""
+
+    K: float
+    T: float
+    cost: float                 # SSE averaged over the fitted windows [mm^2] (thesis el)
+    sse: float                  # total sum of squared errors [mm^2]
+    rms_mm: float               # sqrt(SSE / samples) over the fitted windows
+    ci95: dict                  # {"K": [lo, hi], "T": [lo, hi]}
+    std: dict                   # standard errors {"K", "T"}
+    method: str
+    iterations: int
+    evaluations: int            # integrator runs
+    converged: bool
+    message: str
+    wall_s: float
+    n_windows: int
+    n_samples: int
+    start: tuple = ()
+    history: list = field(default_factory=list)   # [(K, T, cost)] per accepted iterate
+    surface: dict | None = None                    # grid: {"K": [...], "T": [...], "cost": 2-D}
+
+    def as_dict(self) -> dict:
+        return {"K": self.K, "T": self.T, "cost": self.cost, "rms_mm": self.rms_mm,
+                "ci95": self.ci95, "method": self.method, "iterations": self.iterations,
+                "evaluations": self.evaluations, "converged": self.converged,
+                "message": self.message, "wall_s": self.wall_s, "n_windows": self.n_windows}
+
+
+GridResult = FitResult
+
+
+# ------------------------------------------------------------------------------ problem
+
+
+def _window_dt(windows: Sequence[vd.Window]) -> float:
+    for w in windows:
+        if w.time_s.size > 1:
+            return float(np.median(np.diff(w.time_s)))
+    return vd.THESIS_SAMPLE_S
+
+
+def amplitude_of(w: vd.Window) -> float:
+    """The step's amplitude I [mm]: half the demand jump, so a step from -I to +I has
+    amplitude |I| (the thesis's grouping, Fig. 14)."""
+    step = w.step_mm
+    if not math.isfinite(step):
+        step = w.demand_mm - w.previous_demand_mm
+    if not math.isfinite(step):
+        step = w.demand_mm
+    return round(abs(step) / 2.0, 6)
+
+
+class Identification:
+    """Residuals, Jacobians, fits and grid searches over a set of windows.
+
+    Only usable windows are simulated (`self.windows`); `skipped` holds the others. Window
+    selections (`use`) are index lists into `self.windows` (default: all).
+    """
+
+    def __init__(self, windows: Sequence[vd.Window], model="elevation_axis", *,
+                 rtol: float = 1e-7, atol: float = 1e-9, simulator: RigSimulator | None = None):
+        windows = list(windows)
+        self.all_windows = windows
+        self.windows = [w for w in windows if w.usable]
+        self.skipped = [w for w in windows if not w.usable]
+        if not self.windows:
+            raise InputError("no usable window to identify from")
+        self.model, self.rtol, self.atol = model, rtol, atol
+        W = len(self.windows)
+        n = max(w.n for w in self.windows)
+        self.n = n
+        self.dt = _window_dt(self.windows)
+        self.meas = np.full((n, W), np.nan)
+        self.demand = np.zeros((n, W))
+        for j, w in enumerate(self.windows):
+            self.meas[: w.n, j] = w.position_mm
+            self.demand[: w.n, j] = w.demand_signal_mm
+            self.demand[w.n:, j] = w.demand_signal_mm[-1]   # hold past a short window's end
+        self.mask = np.isfinite(self.meas)
+        self.meas0 = np.where(self.mask, self.meas, 0.0)
+        self.x0 = np.array([w.x0_mm for w in self.windows])
+        self.v0 = np.array([w.v0_mm_s for w in self.windows])
+        self.sim = simulator or RigSimulator(W, n, self.dt, model, rtol=rtol, atol=atol)
+        self._single: RigSimulator | None = None
+        self.build_s = self.sim.build_s
+
+    # -- evaluation ------------------------------------------------------------------------
+    def residuals(self, K, T, sens=False):
+        """Model minus measurement [mm], (n, W), zero where there is no sample; with `sens`
+        also d/d(K, T), (n, W, 2)."""
+        y, dy = self.sim.run(K, T, self.x0, self.v0, self.demand, sens=sens)
+        r = np.where(self.mask, y - self.meas0, 0.0)
+        if dy is not None:
+            dy = np.where(self.mask[:, :, None], dy, 0.0)
+        return r, dy
+
+    def simulate(self, K, T) -> np.ndarray:
+        """Model spool positions [mm], (n, W)."""
+        return self.sim.run(K, T, self.x0, self.v0, self.demand)[0]
+
+    def _use(self, use) -> np.ndarray:
+        idx = np.arange(len(self.windows)) if use is None else np.asarray(list(use), int)
+        if idx.size == 0:
+            raise InputError("no window selected for the fit")
+        return idx
+
+    def window_sse(self, K, T) -> np.ndarray:
+        r, _ = self.residuals(K, T)
+        return np.sum(r * r, axis=0)
+
+    def window_rms(self, K, T, r=None) -> np.ndarray:
+        if r is None:
+            r, _ = self.residuals(K, T)
+        return np.sqrt(np.sum(r * r, axis=0) / self.mask.sum(axis=0))
+
+    def cost(self, K, T, use=None) -> float:
+        """SSE averaged over the selected windows [mm^2] (the thesis's el = ee/12)."""
+        idx = self._use(use)
+        return float(self.window_sse(K, T)[idx].sum() / idx.size)
+
+    # -- statistics ------------------------------------------------------------------------
+    def _summary(self, K, T, r, J, idx):
+        """Cost, RMS and the 95 % intervals from the Jacobian at (K, T)."""
+        rr = r[:, idx][self.mask[:, idx]]
+        sse = float(rr @ rr)
+        m = rr.size
+        out = {"sse": sse, "cost": sse / idx.size, "rms_mm": math.sqrt(sse / m),
+               "n_samples": m}
+        ci, std = {"K": [math.nan, math.nan], "T": [math.nan, math.nan]}, {"K": math.nan, "T": math.nan}
+        if J is not None and m > 2:
+            Jm = J[:, idx, :][self.mask[:, idx]]            # (m, 2) in K, T units
+            s2 = sse / (m - 2)
+            scale = np.array([K, T])
+            Js = Jm * scale                                 # well-conditioned columns
+            try:
+                cov = s2 * np.linalg.inv(Js.T @ Js) * np.outer(scale, scale)
+                sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+                q = float(stats.t.ppf(0.975, m - 2))
+                for k, (name, val) in enumerate((("K", K), ("T", T))):
+                    ci[name] = [val - q * sd[k], val + q * sd[k]]
+                    std[name] = float(sd[k])
+                out["corr_KT"] = float(cov[0, 1] / (sd[0] * sd[1])) if sd.all() else math.nan
+            except np.linalg.LinAlgError:
+                pass
+        out["ci95"], out["std"] = ci, std
+        return out
+
+    # -- gradient method -------------------------------------------------------------------
+    def fit(self, use=None, start=DEFAULT_START, *, max_iter: int = 60, xtol: float = 1e-7,
+            ftol: float = 1e-10, gtol: float = 1e-10, max_step: float = 1.0) -> FitResult:
+        """Levenberg-Marquardt on z = (log K, log T) with exact sensitivities.
+
+        Each iteration solves (A + lam diag(A)) h = -g with A = Jz^T Jz, g = Jz^T r, limits
+        the step to |h|_inf <= `max_step` (a trust region in log space: at most a factor
+        e per iteration), clips z to K in [0.01, 1e4] 1/s, T in [1e-6, 1] s, and accepts the
+        step if the cost falls (Nielsen's damping update). Every trial point is simulated
+        with sensitivities, so an accepted step needs no second run. Stops when the step
+        (relative change of K and T) is below `xtol`, the relative cost decrease of an
+        accepted step below `ftol`, or the scaled gradient below `gtol`.
+        """
+        idx = self._use(use)
+        t_start = _time.perf_counter()
+        runs0 = self.sim.runs
+        if isinstance(start, str):
+            if start != "auto":
+                raise InputError(f"start {start!r}: 'auto' or (K, T)")
+            start = initial_guess([self.windows[i] for i in idx])
+        K0, T0 = (float(v) for v in start)
+        if not (K0 > 0 and T0 > 0 and math.isfinite(K0) and math.isfinite(T0)):
+            raise InputError(f"start K = {K0!r}, T = {T0!r}: both must be positive and finite")
+        z = np.clip(np.log([K0, T0]), _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1])
+
+        def evaluate(zz):
+            K, T = np.exp(zz)
+            r, J = self.residuals(K, T, sens=True)
+            rs, Js = r[:, idx], J[:, idx, :]
+            rv = rs[self.mask[:, idx]]
+            Jz = Js[self.mask[:, idx]] * np.array([K, T])    # d r / d log(K, T)
+            return r, J, rv, Jz
+
+        try:
+            r, J, rv, Jz = evaluate(z)
+        except NumericalError as e:
+            raise NumericalError(f"valve fit: the start point K = {K0:g}, T = {T0:g} cannot be "
+                                 f"simulated ({e}); give another --start") from None
+        F = 0.5 * float(rv @ rv)
+        lam, nu = 1e-3, 2.0
+        history = [(float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size)]
+        it, converged, message = 0, False, "iteration limit reached"
+        while it < max_iter:
+            A = Jz.T @ Jz
+            g = Jz.T @ rv
+            d = np.maximum(np.diag(A), 1e-300)
+            if np.max(np.abs(g) / np.sqrt(d)) <= gtol * math.sqrt(2 * F + 1e-300):
+                converged, message = True, "gradient below tolerance"
+                break
+            it += 1
+            try:
+                h = np.linalg.solve(A + lam * np.diag(d), -g)
+            except np.linalg.LinAlgError:
+                lam *= nu
+                nu *= 2
+                continue
+            hmax = np.max(np.abs(h))
+            if hmax > max_step:
+                h *= max_step / hmax
+            z_new = np.clip(z + h, _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1])
+            h = z_new - z
+            if np.max(np.abs(h)) <= xtol:
+                converged, message = True, "step below tolerance"
+                break
+            pred = -(g @ h + 0.5 * h @ A @ h)
+            try:
+                r_n, J_n, rv_n, Jz_n = evaluate(z_new)
+                F_n = 0.5 * float(rv_n @ rv_n)
+            except NumericalError:
+                F_n = math.inf
+            rho = (F - F_n) / pred if pred > 0 else -1.0
+            if F_n < F:
+                small = (F - F_n) <= ftol * F
+                z, r, J, rv, Jz, F_old, F = z_new, r_n, J_n, rv_n, Jz_n, F, F_n
+                history.append((float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size))
+                lam *= max(1 / 3, 1 - (2 * min(rho, 1.0) - 1) ** 3) if rho > 0 else 1.0
+                nu = 2.0
+                if small or np.max(np.abs(h)) <= 10 * xtol:
+                    converged, message = True, ("cost decrease below tolerance" if small
+                                                else "step below tolerance")
+                    break
+            else:
+                lam *= nu
+                nu *= 2
+                if lam > 1e16:
+                    converged, message = True, "no further decrease possible (damping limit)"
+                    break
+        K, T = (float(v) for v in np.exp(z))
+        at_bound = np.isclose(z, _LOG_BOUNDS[:, 0]) | np.isclose(z, _LOG_BOUNDS[:, 1])
+        if at_bound.any():
+            converged = False
+            message += "; a parameter is at its bound (K in [0.01, 1e4], T in [1e-6, 1])"
+        summ = self._summary(K, T, r, J, idx)
+        wall = _time.perf_counter() - t_start
+        return FitResult(K=K, T=T, cost=summ["cost"], sse=summ["sse"], rms_mm=summ["rms_mm"],
+                         ci95=summ["ci95"], std=summ["std"], method="gradient", iterations=it,
+                         evaluations=self.sim.runs - runs0, converged=converged, message=message,
+                         wall_s=wall, n_windows=int(idx.size), n_samples=summ["n_samples"],
+                         start=(K0, T0), history=history)
+
+    # -- grid search -----------------------------------------------------------------------
+    def grid(self, Ks, Ts, use=None, *, per_window: bool = False, with_ci: bool = True) -> FitResult:
+        """Direct search over the grid Ks x Ts (thesis Appendix 1); the best point wins.
+
+        Default: one integrator run per grid point for all windows. ``per_window=True``
+        runs one simulation per grid point and window (the thesis's m-file) on a one-valve
+        rig. `surface['cost'][i, j]` is the cost at (Ks[i], Ts[j]). With `with_ci`, one
+        more run with sensitivities gives the intervals at the best point (not timed).
+        """
+        idx = self._use(use)
+        Ks, Ts = np.asarray(Ks, float), np.asarray(Ts, float)
+        if Ks.size == 0 or Ts.size == 0:
+            raise InputError("empty search grid")
+        if np.any(Ks <= 0) or np.any(Ts <= 0):
+            raise InputError("grid values of K and T must be positive")
+        t_start = _time.perf_counter()
+        runs0 = self.sim.runs
+        C = np.empty((Ks.size, Ts.size))
+        if per_window:
+            single = self._single_sim()
+            runs0 += single.runs
+            for i, K in enumerate(Ks):
+                for j, T in enumerate(Ts):
+                    ee = 0.0
+                    for w in idx:
+                        y, _ = single.run(K, T, self.x0[w:w + 1], self.v0[w:w + 1],
+                                          self.demand[:, w:w + 1])
+                        e = np.where(self.mask[:, w], y[:, 0] - self.meas0[:, w], 0.0)
+                        ee += float(e @ e)
+                    C[i, j] = ee / idx.size
+            evaluations = single.runs + self.sim.runs - runs0
+        else:
+            for i, K in enumerate(Ks):
+                for j, T in enumerate(Ts):
+                    C[i, j] = float(self.window_sse(K, T)[idx].sum() / idx.size)
+            evaluations = self.sim.runs - runs0
+        i, j = np.unravel_index(int(np.argmin(C)), C.shape)
+        K, T = float(Ks[i]), float(Ts[j])
+        wall = _time.perf_counter() - t_start
+        r, J = self.residuals(K, T, sens=with_ci)
+        summ = self._summary(K, T, r, J, idx)
+        edge = i in (0, Ks.size - 1) or j in (0, Ts.size - 1)
+        msg = "best grid point" + ("; on the grid's edge: the optimum may lie outside" if edge else "")
+        return FitResult(K=K, T=T, cost=float(C[i, j]), sse=summ["sse"], rms_mm=summ["rms_mm"],
+                         ci95=summ["ci95"], std=summ["std"],
+                         method="grid-per-window" if per_window else "grid",
+                         iterations=int(C.size), evaluations=int(evaluations), converged=not edge,
+                         message=msg, wall_s=wall, n_windows=int(idx.size),
+                         n_samples=summ["n_samples"],
+                         surface={"K": Ks.tolist(), "T": Ts.tolist(), "cost": C})
+
+    def surface(self, Ks, Ts, use=None) -> np.ndarray:
+        """Cost on a grid (for the error-surface plot), (len(Ks), len(Ts))."""
+        idx = self._use(use)
+        C = np.empty((len(Ks), len(Ts)))
+        for i, K in enumerate(Ks):
+            for j, T in enumerate(Ts):
+                C[i, j] = float(self.window_sse(K, T)[idx].sum() / idx.size)
+        return C
+
+    def _single_sim(self) -> RigSimulator:
+        if self._single is None:
+            self._single = RigSimulator(1, self.n, self.dt, self.model, rtol=self.rtol,
+                                        atol=self.atol)
+        return self._single
+
+
+# ------------------------------------------------------------------------------ helpers
+
+
+def parse_grid(text: str):
+    """'Kmin:Kstep:Kmax,Tmin:Tstep:Tmax' -> ((Kmin, Kstep, Kmax), (Tmin, Tstep, Tmax))."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2:
+        raise InputError(f"--grid {text!r}: expected Kmin:Kstep:Kmax,Tmin:Tstep:Tmax "
+                         "(e.g. 21:0.1:23,0.002:0.0002:0.004)")
+    out = []
+    for name, part in zip(("K", "T"), parts):
+        f = part.split(":")
+        try:
+            lo, step, hi = (float(v) for v in f)
+        except ValueError:
+            raise InputError(f"--grid {text!r}: the {name} range {part!r} is not "
+                             "min:step:max with three numbers") from None
+        if not all(math.isfinite(v) for v in (lo, step, hi)) or lo <= 0 or step <= 0 or hi < lo:
+            raise InputError(f"--grid {text!r}: the {name} range needs 0 < min <= max and "
+                             f"step > 0, got {part!r}")
+        out.append((lo, step, hi))
+    return tuple(out)
+
+
+def grid_axes(grid=THESIS_GRID, max_points: int = 100000):
+    """The grid's K and T values, MATLAB-style min:step:max (end included within 1e-9)."""
+    axes = []
+    for lo, step, hi in grid:
+        n = int(math.floor((hi - lo) / step + 1e-9)) + 1
+        axes.append(np.round(lo + step * np.arange(n), 12))
+    if axes[0].size * axes[1].size > max_points:
+        raise InputError(f"grid of {axes[0].size} x {axes[1].size} points is larger than "
+                         f"{max_points}; use a coarser --grid")
+    return axes[0], axes[1]
+
+
+def initial_guess(windows: Sequence[vd.Window]) -> tuple[float, float]:
+    """A start point from the data alone (no simulation): K0 = 1 / median 63 % time of the
+    steps (the model's dominant time constant is about 1/K when K T is small), T0 =
+    1 / (16 K0) (damping ratio 2). Falls back to the far start (10, 0.01)."""
+    t63 = []
+    for w in windows:
+        if not w.usable or abs(w.demand_mm - w.x0_mm) < 1e-6:
+            continue
+        t = w.time_s - w.time_s[0]
+        v = vd.step_fraction_time(t, w.position_mm, w.x0_mm, w.demand_mm)
+        if math.isfinite(v) and v > 0:
+            t63.append(v)
+    if not t63:
+        return FAR_START
+    K0 = float(np.clip(1.0 / np.median(t63), 0.1, 1e3))
+    return K0, 1.0 / (16.0 * K0)
+
+
+def load_windows(record: vd.ValveRecord, windows: str = "auto", window_s: float = 1.0):
+    """The record's windows ('auto' or 'thesis') and warnings for the unusable ones."""
+    if windows == "auto":
+        wins = vd.auto_windows(record, window_s)
+    elif windows == "thesis":
+        wins = vd.thesis_windows(record)
+        if window_s != 1.0:
+            raise InputError(f"--window-s {window_s} applies to --windows auto only (the "
+                             "Appendix 1 windows are 1 s)")
+    else:
+        raise InputError(f"--windows {windows!r}: auto or thesis")
+    warnings = [f"window {w.label} (sample {w.start_sample}) skipped: {w.reason}"
+                for w in wins if not w.usable]
+    return wins, warnings
+
+
+def _split(n_usable_windows: Sequence[vd.Window], all_windows, fit_first):
+    """Indices (into the usable list) of the fitted and the checked windows."""
+    usable = list(n_usable_windows)
+    if fit_first is None:
+        return list(range(len(usable))), []
+    if fit_first < 1:
+        raise InputError(f"--fit-first {fit_first}: at least 1")
+    if fit_first >= len(all_windows):
+        raise InputError(f"--fit-first {fit_first} leaves no window to check "
+                         f"({len(all_windows)} windows)")
+    first = {id(w) for w in all_windows[:fit_first]}
+    fit = [i for i, w in enumerate(usable) if id(w) in first]
+    check = [i for i, w in enumerate(usable) if id(w) not in first]
+    if not fit:
+        raise InputError(f"--fit-first {fit_first}: none of the first {fit_first} windows "
+                         "is usable")
+    if not check:
+        raise InputError(f"--fit-first {fit_first}: no usable window left to check")
+    return fit, check
+
+
+def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float = 1.0,
+             fit_first: int | None = None, per_amplitude: bool = False,
+             method: str = "gradient", grid=THESIS_GRID, start=DEFAULT_START,
+             model="elevation_axis", rtol: float = 1e-7, atol: float = 1e-9,
+             surface: bool = True, progress=None) -> dict:
+    """The whole identification of the `identify` command. Returns a dict with the JSON
+    summary under 'summary' and the objects the plots need ('ident', 'fit', 'grid_axes',
+    'surface', 'per_amplitude_fits', 'warnings', 'timing')."""
+    say = progress or (lambda _m: None)
+    if method not in ("gradient", "grid"):
+        raise InputError(f"--method {method!r}: gradient or grid")
+    wins, warnings = load_windows(record, windows, window_s)
+    for w in warnings:
+        say(f"warning: {w}")
+    t0 = _time.perf_counter()
+    ident = Identification(wins, model, rtol=rtol, atol=atol)
+    build_s = _time.perf_counter() - t0
+    say(f"model built ({len(ident.windows)} windows in one rig, {build_s:.2f} s)")
+    fit_idx, check_idx = _split(ident.windows, wins, fit_first)
+    Ks, Ts = grid_axes(grid)
+    t1 = _time.perf_counter()
+    if method == "gradient":
+        res = ident.fit(fit_idx, start)
+    else:
+        res = ident.grid(Ks, Ts, fit_idx)
+    say(f"{res.method}: K = {res.K:.4g} 1/s, T = {res.T:.4g} s, cost {res.cost:.4g} mm^2, "
+        f"{res.iterations} iterations, {res.evaluations} runs, {res.wall_s:.3f} s ({res.message})")
+    r, _ = ident.residuals(res.K, res.T)
+    rms_w = ident.window_rms(res.K, res.T, r)
+    validation = None
+    if check_idx:
+        rc = r[:, check_idx][ident.mask[:, check_idx]]
+        validation = float(math.sqrt(rc @ rc / rc.size))
+    amp_rows, amp_fits = None, []
+    if per_amplitude:
+        groups: dict[float, list[int]] = {}
+        for i, w in enumerate(ident.windows):
+            groups.setdefault(amplitude_of(w), []).append(i)
+        amp_rows = []
+        for amp in sorted(groups):
+            gi = groups[amp]
+            if amp == 0:
+                continue
+            if method == "gradient":
+                g = ident.fit(gi, (res.K, res.T))
+            else:
+                g = ident.grid(Ks, Ts, gi)
+            amp_fits.append((amp, gi, g))
+            amp_rows.append({"amplitude_mm": amp, "n_windows": len(gi), "K": g.K, "T": g.T,
+                             "ci95": g.ci95, "cost": g.cost, "rms_mm": g.rms_mm,
+                             "iterations": g.iterations, "converged": g.converged,
+                             "start_samples": [ident.windows[i].start_sample for i in gi]})
+            say(f"  amplitude {amp:g} mm ({len(gi)} windows): K = {g.K:.4g}, T = {g.T:.4g}")
+    ident_s = _time.perf_counter() - t1
+    usable_pos = {id(w): i for i, w in enumerate(ident.windows)}
+    fit_set, check_set = set(fit_idx), set(check_idx)
+    rows = []
+    for w in wins:
+        i = usable_pos.get(id(w))
+        role = ("fit" if i in fit_set else "check") if i is not None else "skipped"
+        rows.append({"start_sample": w.start_sample, "demand_mm": w.demand_mm,
+                     "rms_mm": float(rms_w[i]) if i is not None else None,
+                     "used": i in fit_set, "role": role, "label": w.label,
+                     "reason": w.reason})
+    summary = {
+        "K": res.K, "T": res.T, "cost": res.cost, "rms_mm": res.rms_mm, "ci95": res.ci95,
+        "method": res.method, "iterations": res.iterations, "windows": rows,
+    }
+    if per_amplitude:
+        summary["per_amplitude"] = amp_rows
+    if check_idx:
+        summary["validation_rms_mm"] = validation
+    summary.update({
+        "wall_s": res.wall_s,
+        "evaluations": res.evaluations, "converged": res.converged, "message": res.message,
+        "start": list(res.start) if res.start else None,
+        "std": res.std, "n_samples": res.n_samples,
+        "windows_mode": windows, "thesis_result": THESIS_RESULT,
+        "data": record.source,
+        "timing": {"build_s": build_s, "identify_s": res.wall_s,
+                   "identify_all_s": ident_s},
+        "warnings": warnings,
+    })
+    if method == "grid":
+        summary["grid"] = {"K": [float(Ks[0]), float(Ks[-1]), int(Ks.size)],
+                           "T": [float(Ts[0]), float(Ts[-1]), int(Ts.size)]}
+    out = {"summary": summary, "ident": ident, "fit": res, "fit_idx": fit_idx,
+           "check_idx": check_idx, "per_amplitude_fits": amp_fits, "warnings": warnings,
+           "grid_axes": (Ks, Ts)}
+    if surface:
+        if res.surface is not None:
+            out["surface"] = (np.asarray(res.surface["K"]), np.asarray(res.surface["T"]),
+                              res.surface["cost"])
+        else:
+            sK, sT = surface_axes(res.K, res.T, grid)
+            out["surface"] = (sK, sT, ident.surface(sK, sT, fit_idx))
+    return out
+
+
+def surface_axes(K, T, grid=THESIS_GRID):
+    """A grid of the search grid's steps and size centred on (K, T) (for Fig. 35)."""
+    (klo, kst, khi), (tlo, tst, thi) = grid
+    nk = int(math.floor((khi - klo) / kst + 1e-9)) + 1
+    nt = int(math.floor((thi - tlo) / tst + 1e-9)) + 1
+    nk, nt = min(nk, 41), min(nt, 41)
+    Ks = K + kst * (np.arange(nk) - (nk - 1) / 2)
+    Ts = T + tst * (np.arange(nt) - (nt - 1) / 2)
+    Ks, Ts = Ks[Ks > 0], Ts[Ts > 0]
+    return Ks, Ts

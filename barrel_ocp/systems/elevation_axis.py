@@ -1,0 +1,231 @@
+"""The elevation axis (thesis Chapters 2-4, spec sections 2-7a): composition, the spool
+scale k_s computed from the model, and the initial state of spec 7a.
+
+    road ──flange── joint ──flange── barrel inertia
+     │  \\             (stick/slip/stops)   │  unbalance (a_n, kappa from the road)
+     │   gyro_hull     crank ── rod ── cylinder ── a,b ── valve ── demand ── controller
+     │                   │                          └ load pressure ┘          │
+     └──────────────── hull side                 gyro_barrel, inclinometer ────┘
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import scipy.optimize
+
+from ..components.controller import (CascadeController, Reference, controller_initial_state,
+                                     dither_initial_spool)
+from ..components.crank import SliderCrank, check_geometry, crank_kinematics
+from ..components.cylinder import Cylinder
+from ..components.mechanics import Inertia, TrunnionJoint, Unbalance
+from ..components.road import parse_hull, parse_road, road_source
+from ..components.sensors import AngleSensor, Gyro, LoadPressure, gyro_initial_state
+from ..components.valve import ServoValve, orifice_flows, valve_gain
+from ..core import Fragment, HybridIntegrator, assemble
+from ..core import time as tsym
+from ..errors import InputError
+from ..params import load_model
+
+DFF_CHOICES = ("thesis", "derived", "none")
+
+
+def build(profile=None, hull=None, reference="zero"):
+    """Assemble the elevation axis. `profile`/`hull`: road objects (None: the sine road
+    on the model's amplitude/wavelength parameters with the point-contact hull)."""
+    top = Fragment("axis", "elevation axis of a main battle tank's barrel")
+    road = top.add(road_source("road", profile, hull))
+    joint = top.add(TrunnionJoint("joint"))
+    barrel = top.add(Inertia("barrel"))
+    unb = top.add(Unbalance("unbalance"))
+    crank = top.add(SliderCrank("crank"))
+    cyl = top.add(Cylinder("cylinder"))
+    valve = top.add(ServoValve("valve"))
+    lp = top.add(LoadPressure("load_pressure"))
+    gb, gh = top.add(Gyro("gyro_barrel")), top.add(Gyro("gyro_hull"))
+    inc = top.add(AngleSensor("inclinometer"))
+    ref = top.add(Reference("reference", reference))
+    ctl = top.add(CascadeController("controller"))
+    P = lambda f, n: f.ports[n]
+    top.connect(P(road, "flange"), P(joint, "flange_a"), P(crank, "hull"), P(gh, "flange"))
+    top.connect(P(joint, "flange_b"), P(barrel, "flange"), P(unb, "flange"), P(crank, "barrel"),
+                P(gb, "flange"), P(inc, "flange"))
+    top.connect(P(road, "a_n"), P(unb, "a_n"))
+    top.connect(P(road, "kappa"), P(unb, "kappa"))
+    top.connect(P(crank, "rod"), P(cyl, "rod"))
+    top.connect(P(valve, "a"), P(cyl, "a"), P(lp, "a"))
+    top.connect(P(valve, "b"), P(cyl, "b"), P(lp, "b"))
+    top.connect(P(ref, "theta"), P(ctl, "theta_ref"))
+    top.connect(P(ref, "rate"), P(ctl, "rate_ref"))
+    top.connect(P(inc, "out"), P(ctl, "theta_meas"))
+    top.connect(P(gb, "out"), P(ctl, "omega_meas"))
+    top.connect(P(gh, "out"), P(ctl, "omega_hull"))
+    top.connect(P(lp, "out"), P(ctl, "p_load"))
+    top.connect(P(ctl, "demand"), P(valve, "demand"))
+    return assemble(top)
+
+
+def spool_scale(v: dict, theta_r=0.0) -> float:
+    """k_s [m per rad/s] from the model (spec 7): the inverse of the mean of the raising
+    and lowering steady-state gains d omega_r / d x3 at theta_r under the static unbalance
+    load, each from the steady state of the valve, chambers, crank and barrel (viscous
+    friction included, Coulomb friction not: it is a load that the loop overcomes)."""
+    Kv = valve_gain(v["valve.Cd"], v["valve.w"], v["valve.rho"])
+    _, arm = crank_kinematics(theta_r, v["crank.a"], v["crank.r"], v["crank.alpha_10"],
+                              v["crank.y_c"])
+    Aa, Ab, ps = v["cylinder.A_a"], v["cylinder.A_b"], v["valve.p_s"]
+    Tu = v["unbalance.m_b"] * v["unbalance.g"] * v["unbalance.l_g"] * math.cos(theta_r)
+    gains = []
+    for x3 in (1e-4, -1e-4):
+        def res(z):
+            pa, pb, w = z[0] * 1e5, z[1] * 1e5, z[2]
+            Qa, Qb = orifice_flows(x3, pa, pb, Kv, ps, v["valve.p_e"], v["valve.va_op"],
+                                   v["valve.p_tr"])
+            return [(float(Qa) - Aa * arm * w) * 1e4, (float(Qb) - Ab * arm * w) * 1e4,
+                    ((pa * Aa - pb * Ab) * arm - Tu - v["joint.b"] * w) / max(Tu, 1.0)]
+        pl = Tu / arm / (Aa + Ab) * 2
+        z0 = [(ps + pl) / 2e5, (ps - pl) / 2e5, 0.0]
+        sol = scipy.optimize.root(res, z0, method="hybr", tol=1e-12)
+        if not sol.success:
+            raise InputError(f"cannot compute k_s: no steady state of the valve and cylinder "
+                             f"at x3 = {x3 * 1e3:+.2f} mm ({sol.message}); check valve.p_s "
+                             "against the unbalance load")
+        gains.append(sol.x[2] / x3)
+    return 1.0 / (0.5 * (gains[0] + gains[1]))
+
+
+class ElevationAxis:
+    """The elevation axis with its model file, ready to simulate.
+
+    model : path or shipped name; road/hull/dff override the model file's [options].
+    reference : 'zero' | 'step' | 'sat_sine' (the controller's reference generator).
+    """
+
+    def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
+                 reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
+                 chunk=200):
+        self.model = load_model(model)
+        opt = self.model.section("options")
+        self.options = opt
+        self.road_spec = road or opt.get("road", "sine")
+        hull_spec = hull or opt.get("hull", "default")
+        self.dff = dff or opt.get("dff", "thesis")
+        if self.dff not in DFF_CHOICES:
+            raise InputError(f"dff = {self.dff!r}; allowed: {', '.join(DFF_CHOICES)}")
+        profile, hull_obj = parse_road(self.road_spec, None if hull_spec == "default" else hull_spec)
+        sine = profile.kind == "sine"
+        sine_vals = {}
+        if sine:       # the sine's numbers are model parameters (so they stay symbolic)
+            if ":" in self.road_spec:
+                sine_vals = {"road.amplitude": float(profile.amplitude_m),
+                             "road.wavelength": float(profile.wavelength_m)}
+            profile = None
+        self.profile, self.hull = profile, hull_obj
+        self.reference = reference
+        self.system = build(profile, hull_obj, reference)
+        vals = self.model.values_for(self.system)
+        vals.update(sine_vals)
+        vals.update(overrides or {})
+        if not dither:
+            vals["controller.dither_amp"] = 0.0
+        self._check(vals)
+        vals["controller.k_s"] = spool_scale(vals)
+        if self.dff == "none":
+            vals["controller.k_dff"] = 0.0
+        self.values = vals
+        if self.dff == "derived":
+            from ..linear import derived_gff
+            self.gff_derived = derived_gff(self, float(opt.get("dff_pole_rad_s", 700.0)))
+            self.values.update(self.gff_derived["params"])
+        self.settle_s = float(opt.get("settle_s", 2.0))
+        self.dt = float(dt or opt.get("dt_s", 1e-3))
+        self.integrator = HybridIntegrator(
+            self.system, self.dt, rtol=float(rtol or opt.get("rtol", 1e-7)),
+            atol=float(atol or opt.get("atol", 1e-9)), chunk=chunk)
+        self._x0_fn = self._initial_state_function()
+
+    # ---- parameters ---------------------------------------------------------------------
+    def _check(self, v):
+        """Physical checks beyond the per-parameter bounds, with names and ranges."""
+        where = self.model.path
+        for name in ("cylinder.beta", "cylinder.A_a", "cylinder.A_b", "cylinder.L_s",
+                     "barrel.J", "valve.p_s"):
+            if not v[name] > 0:
+                raise InputError(f"{where}: {name} = {v[name]!r} must be > 0")
+        for name in ("cylinder.dd", "joint.T_c", "joint.b", "unbalance.m_b"):
+            if not v[name] >= 0:
+                raise InputError(f"{where}: {name} = {v[name]!r} must be >= 0")
+        if v["valve.p_e"] >= v["valve.p_s"]:
+            raise InputError(f"{where}: valve.p_e = {v['valve.p_e']} Pa must be below "
+                             f"valve.p_s = {v['valve.p_s']} Pa")
+        try:
+            check_geometry(v["crank.a"], v["crank.r"], v["crank.alpha_10"], v["crank.y_c"],
+                           v["cylinder.L_s"], v["joint.theta_min"], v["joint.theta_max"])
+        except InputError as e:
+            raise InputError(f"{where}: {e}") from None
+
+    def param_vector(self, overrides=None) -> np.ndarray:
+        vals = dict(self.values)
+        vals.update(overrides or {})
+        try:
+            return self.system.param_vector(vals)
+        except InputError as e:
+            raise InputError(f"{self.model.path}: {e}") from None
+
+    def value(self, p, name) -> float:
+        return float(p[self.system.param_names.index(name)])
+
+    # ---- initial state (spec 7a) ---------------------------------------------------------
+    def _initial_state_function(self):
+        """x0(p) as a CasADi function, so its Jacobian serves the sensitivities."""
+        s = self.system
+        P = {n: s.var_by_name[n].sym for n in s.param_names}
+        mm = s.mode_model(s.initial_mode)
+        vals = mm.exprs["values"]
+        at0 = lambda name: ca.substitute(vals[s.value_names.index(name)], tsym, 0.0)
+        th_h, w_h = at0("road.theta"), at0("road.omega")
+        al_h, a_n = at0("road.alpha"), at0("road.a_n")
+        th_r = -th_h                                       # barrel on target: theta = 0
+        _, arm = crank_kinematics(th_r, P["crank.a"], P["crank.r"], P["crank.alpha_10"],
+                                  P["crank.y_c"])
+        Tu = P["unbalance.m_b"] * (a_n + P["unbalance.g"] * ca.cos(th_h)) * P["unbalance.l_g"]
+        Aa, Ab, ps = P["cylinder.A_a"], P["cylinder.A_b"], P["valve.p_s"]
+        pa = (Tu / arm + ps * Ab) / (Aa + Ab)             # p_a A_a - p_b A_b = T_u/arm
+        pb = ps - pa                                       # p_a + p_b = p_s
+        x3, v3 = dither_initial_spool(P["valve.K"], P["valve.T"], P["controller.dither_amp"],
+                                      P["controller.dither_hz"])
+        x0 = {"joint.theta_r": th_r, "joint.omega_r": 0.0, "cylinder.p_a": pa,
+              "cylinder.p_b": pb, "valve.x3": x3, "valve.v3": v3}
+        for g in ("gyro_barrel", "gyro_hull"):
+            x0.update(gyro_initial_state(w_h, al_h, P[f"{g}.wn"], P[f"{g}.zeta"], prefix=g))
+        x0.update(controller_initial_state(P, w_h, pa - pb, prefix="controller"))
+        missing = [n for n in s.state_names if n not in x0]
+        if missing:
+            raise InputError(f"initial state: no rule for states {missing}")
+        expr = ca.vertcat(*[ca.SX(x0[n]) for n in s.state_names])
+        return ca.Function("x0", [s.p], [expr, ca.jacobian(expr, s.p)])
+
+    def initial_state(self, p) -> np.ndarray:
+        return np.array(self._x0_fn(p)[0]).ravel()
+
+    def initial_state_sens(self, p, names) -> np.ndarray:
+        J = np.array(self._x0_fn(p)[1])
+        return np.column_stack([J[:, self.system.param_names.index(n)] if n in
+                                self.system.param_names else np.zeros(J.shape[0])
+                                for n in names])
+
+    # ---- runs ----------------------------------------------------------------------------
+    def run(self, duration, overrides=None, sens=None):
+        p = self.param_vector(overrides)
+        x0 = self.initial_state(p)
+        x0s = self.initial_state_sens(p, sens) if sens else None
+        return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s)
+
+    def describe_road(self) -> dict:
+        if self.profile is None:
+            return {"kind": "sine", "amplitude_m": self.values["road.amplitude"],
+                    "wavelength_m": self.values["road.wavelength"], "hull": self.hull.to_dict()}
+        d = self.profile.to_dict()
+        d["hull"] = self.hull.to_dict()
+        return d
