@@ -59,7 +59,7 @@ DEFAULT_START = "auto"
 #: The far start point the issue requires to converge.
 FAR_START = (10.0, 0.01)
 
-_LOG_BOUNDS = np.log(np.array([[1e-2, 1e4], [1e-6, 1.0]]))  # rows K, T: [lo, hi]
+_LOG_BOUNDS = np.log(np.array([[1e-1, 1e4], [1e-5, 1.0]]))  # rows K, T: [lo, hi]
 
 
 # ------------------------------------------------------------------------------ simulation
@@ -240,6 +240,9 @@ class Identification:
             raise InputError("no window selected for the fit")
         return idx
 
+    def _sse(self, KT, idx) -> float:
+        return float(self.window_sse(*KT)[idx].sum())
+
     def window_sse(self, K, T) -> np.ndarray:
         r, _ = self.residuals(K, T)
         return np.sum(r * r, axis=0)
@@ -288,7 +291,7 @@ class Identification:
 
         Each iteration solves (A + lam diag(A)) h = -g with A = Jz^T Jz, g = Jz^T r, limits
         the step to |h|_inf <= `max_step` (a trust region in log space: at most a factor
-        e per iteration), clips z to K in [0.01, 1e4] 1/s, T in [1e-6, 1] s, and accepts the
+        e per iteration), clips z to K in [0.1, 1e4] 1/s, T in [1e-5, 1] s, and accepts the
         step if the cost falls (Nielsen's damping update). Every trial point is simulated
         with sensitivities, so an accepted step needs no second run. Stops when the step
         (relative change of K and T) is below `xtol`, the relative cost decrease of an
@@ -321,18 +324,23 @@ class Identification:
                                  f"simulated ({e}); give another --start") from None
         F = 0.5 * float(rv @ rv)
         lam, nu = 1e-3, 2.0
+        lo, hi = _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1]
         history = [(float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size)]
         it, converged, message = 0, False, "iteration limit reached"
         while it < max_iter:
             A = Jz.T @ Jz
             g = Jz.T @ rv
             d = np.maximum(np.diag(A), 1e-300)
-            if np.max(np.abs(g) / np.sqrt(d)) <= gtol * math.sqrt(2 * F + 1e-300):
+            # active bounds: a parameter at its bound that the gradient pushes outwards
+            free = ~(((z <= lo + 1e-12) & (g > 0)) | ((z >= hi - 1e-12) & (g < 0)))
+            if np.max(np.abs(g[free]) / np.sqrt(d[free]), initial=0.0) <= gtol * math.sqrt(2 * F + 1e-300):
                 converged, message = True, "gradient below tolerance"
                 break
             it += 1
+            h = np.zeros(2)
+            Af = A[np.ix_(free, free)] + lam * np.diag(d[free])
             try:
-                h = np.linalg.solve(A + lam * np.diag(d), -g)
+                h[free] = np.linalg.solve(Af, -g[free])
             except np.linalg.LinAlgError:
                 lam *= nu
                 nu *= 2
@@ -340,25 +348,45 @@ class Identification:
             hmax = np.max(np.abs(h))
             if hmax > max_step:
                 h *= max_step / hmax
-            z_new = np.clip(z + h, _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1])
-            h = z_new - z
+            h = np.clip(z + h, lo, hi) - z
             if np.max(np.abs(h)) <= xtol:
                 converged, message = True, "step below tolerance"
                 break
             pred = -(g @ h + 0.5 * h @ A @ h)
+            if pred <= ftol * F:
+                converged, message = True, "predicted decrease below tolerance"
+                break
             try:
-                r_n, J_n, rv_n, Jz_n = evaluate(z_new)
+                r_n, J_n, rv_n, Jz_n = evaluate(z + h)
                 F_n = 0.5 * float(rv_n @ rv_n)
             except NumericalError:
                 F_n = math.inf
-            rho = (F - F_n) / pred if pred > 0 else -1.0
+            rho = (F - F_n) / pred
             if F_n < F:
+                # far from the optimum the linearisation under-predicts the useful step
+                # (a too fast or too slow response): extrapolate along h while the cost
+                # keeps falling, with cheap runs without sensitivities
+                if rho > 0.75 and np.max(np.abs(h)) > 1e-2:
+                    best, F_best, k = h, F_n, 2.0
+                    while np.max(np.abs(k * h)) <= max_step:
+                        hk = np.clip(z + k * h, lo, hi) - z
+                        try:
+                            Fk = 0.5 * self._sse(np.exp(z + hk), idx)
+                        except NumericalError:
+                            break
+                        if not Fk < F_best:
+                            break
+                        best, F_best, k = hk, Fk, 2 * k
+                    if best is not h:
+                        h = best
+                        r_n, J_n, rv_n, Jz_n = evaluate(z + h)
+                        F_n = 0.5 * float(rv_n @ rv_n)
                 small = (F - F_n) <= ftol * F
-                z, r, J, rv, Jz, F_old, F = z_new, r_n, J_n, rv_n, Jz_n, F, F_n
+                z, r, J, rv, Jz, F = z + h, r_n, J_n, rv_n, Jz_n, F_n
                 history.append((float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size))
-                lam *= max(1 / 3, 1 - (2 * min(rho, 1.0) - 1) ** 3) if rho > 0 else 1.0
+                lam *= max(1 / 3, 1 - (2 * min(rho, 1.0) - 1) ** 3)
                 nu = 2.0
-                if small or np.max(np.abs(h)) <= 10 * xtol:
+                if small or np.max(np.abs(h)) <= xtol:
                     converged, message = True, ("cost decrease below tolerance" if small
                                                 else "step below tolerance")
                     break
@@ -372,7 +400,7 @@ class Identification:
         at_bound = np.isclose(z, _LOG_BOUNDS[:, 0]) | np.isclose(z, _LOG_BOUNDS[:, 1])
         if at_bound.any():
             converged = False
-            message += "; a parameter is at its bound (K in [0.01, 1e4], T in [1e-6, 1])"
+            message += "; a parameter is at its bound (K in [0.1, 1e4] 1/s, T in [1e-5, 1] s)"
         summ = self._summary(K, T, r, J, idx)
         wall = _time.perf_counter() - t_start
         return FitResult(K=K, T=T, cost=summ["cost"], sse=summ["sse"], rms_mm=summ["rms_mm"],
@@ -396,27 +424,23 @@ class Identification:
             raise InputError("empty search grid")
         if np.any(Ks <= 0) or np.any(Ts <= 0):
             raise InputError("grid values of K and T must be positive")
+        single = self._single_sim() if per_window else None   # built before the clock starts
         t_start = _time.perf_counter()
-        runs0 = self.sim.runs
+        runs0 = self.sim.runs + (single.runs if single else 0)
         C = np.empty((Ks.size, Ts.size))
-        if per_window:
-            single = self._single_sim()
-            runs0 += single.runs
-            for i, K in enumerate(Ks):
-                for j, T in enumerate(Ts):
-                    ee = 0.0
-                    for w in idx:
-                        y, _ = single.run(K, T, self.x0[w:w + 1], self.v0[w:w + 1],
-                                          self.demand[:, w:w + 1])
-                        e = np.where(self.mask[:, w], y[:, 0] - self.meas0[:, w], 0.0)
-                        ee += float(e @ e)
-                    C[i, j] = ee / idx.size
-            evaluations = single.runs + self.sim.runs - runs0
-        else:
-            for i, K in enumerate(Ks):
-                for j, T in enumerate(Ts):
+        for i, K in enumerate(Ks):
+            for j, T in enumerate(Ts):
+                if single is None:
                     C[i, j] = float(self.window_sse(K, T)[idx].sum() / idx.size)
-            evaluations = self.sim.runs - runs0
+                    continue
+                ee = 0.0
+                for w in idx:
+                    y, _ = single.run(K, T, self.x0[w:w + 1], self.v0[w:w + 1],
+                                      self.demand[:, w:w + 1])
+                    e = np.where(self.mask[:, w], y[:, 0] - self.meas0[:, w], 0.0)
+                    ee += float(e @ e)
+                C[i, j] = ee / idx.size
+        evaluations = self.sim.runs + (single.runs if single else 0) - runs0
         i, j = np.unravel_index(int(np.argmin(C)), C.shape)
         K, T = float(Ks[i]), float(Ts[j])
         wall = _time.perf_counter() - t_start

@@ -354,10 +354,14 @@ def test_mode_logic_without_consistent_mode_raises_chattering():
 @pytest.mark.parametrize("reset_h", [False, True], ids=["reset_v", "reset_v_and_h"])
 def test_bouncing_ball_impact_times(reset_h):
     """Before the accumulation point every impact is at the analytic time.
-    With reset v := -e v only, this FAILS (BUG 1, see the report): the event is located
-    at the end of a bracket where h < 0 already, and after the reset the entry check sees
-    h < 0 and fires the same guard again, so the run stops with a ChatteringError at the
-    first impact (t = 0.4515 s)."""
+    reset_v FAILS by BUG 1: `locate` places the post-event state event_tol past the root,
+    so h = -v * (1..2) event_tol < 0 after the reset; the entry check's noise level
+    (gtol = atol |g_x| nominal = 1e-12 here) is smaller than that, so the same guard is
+    'violated' again and the run stops with a ChatteringError ("no consistent mode") at
+    the first impact, t = 0.4515 s. (With atol = 1e-9 the first impacts pass by luck.)
+    Fix: give the entry check (and _candidates' 'starts at zero' test) a slack of the
+    overshoot, about 2 event_tol |g'| with g' the guard's rate before the reset, for a
+    guard that rises after the reset; or report the post-event state at the root."""
     times, zeno = ball_bounce_times(12)
     s = ball_system(0.8, reset_h)
     r = HybridIntegrator(s, 1e-2, **TIGHT).run(3.0)
@@ -369,11 +373,12 @@ def test_bouncing_ball_impact_times(reset_h):
 
 @pytest.mark.parametrize("reset_h", [False, True], ids=["reset_v", "reset_v_and_h"])
 def test_zeno_ball_raises_chattering_near_the_accumulation_time(reset_h):
-    """e = 0.8: infinitely many impacts before t_zeno = t1 (1 + 2 e / (1 - e)); the
-    chattering detector must stop the run there, naming the time.
-    reset_v fails by BUG 1 (stops at the first impact); reset_v_and_h fails by BUG 2
-    (once an impact is closer than 1/8 of the interval after the previous one, the
-    crossing is missed, the ball falls through the floor and no error is raised)."""
+    """e = 0.8: infinitely many impacts before t_zeno = t1 (1 + 2 e / (1 - e)) = 4.0637 s;
+    the chattering detector must stop the run there, naming the time.
+    reset_v fails by BUG 1 (stops at the first impact, t = 0.45 s). reset_v_and_h fails
+    by BUG 2: once the ball's flight after an impact is shorter than 1/8 of the rest of
+    the grid interval, the crossing is missed (see test_mechanics' BUG 2 test), the ball
+    falls through the floor (h = -18 m at t = 6 s) and no error is raised at all."""
     _, zeno = ball_bounce_times(1)
     s = ball_system(0.8, reset_h)
     with pytest.raises(ChatteringError) as ei:

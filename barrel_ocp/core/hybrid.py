@@ -85,22 +85,18 @@ class SimResult:
         return self.values([name])[:, 0]
 
     def values(self, names) -> np.ndarray:
-        sysm = self.system
-        try:
-            idx = [sysm.value_names.index(n) for n in names]
-        except ValueError:
-            bad = [n for n in names if n not in sysm.value_names]
-            raise InputError(f"unknown variable(s) {bad}") from None
-        out = np.empty((len(self.t), len(idx)))
-        nx = len(sysm.state_names)
+        """Several model variables on the grid, shape (nt, len(names))."""
+        names = tuple(names)
+        out = np.empty((len(self.t), len(names)))
+        nx = len(self.system.state_names)
         for mi, mode in enumerate(self.modes):
             sel = np.nonzero(self.mode_index == mi)[0]
             if len(sel) == 0:
                 continue
-            f = sysm.mode_model(mode).values.map(len(sel))
-            v = np.array(f(self.t[sel][None, :], self.x[sel, :nx].T, self.params,
-                           self.u[sel].T if self.u.shape[1] else np.zeros((0, len(sel)))))
-            out[sel] = v[idx].T
+            f = self.integrator.value_function(mode, names)
+            v = f(self.t[sel][None, :], self.x[sel, :nx].T, self.params,
+                  self.u[sel].T if self.u.shape[1] else np.zeros((0, len(sel))))
+            out[sel] = np.array(v).T
         return out
 
     def value_sens(self, name) -> np.ndarray:
@@ -202,6 +198,7 @@ class HybridIntegrator:
         self.solver_opts = {"abstol": atol, "reltol": rtol, "max_num_steps": max_num_steps,
                             **(solver_opts or {})}
         self._fns: dict[tuple, _ModeFns] = {}
+        self._values: dict = {}
 
     def fns(self, mode) -> _ModeFns:
         mode = tuple(mode)
@@ -216,7 +213,7 @@ class HybridIntegrator:
 
     # ------------------------------------------------------------------------------------
     def run(self, duration: float, *, x0=None, params=None, u=None, t0=0.0, mode=None,
-            sens=None, x0_sens=None) -> SimResult:
+            sens=None, x0_sens=None, progress=None) -> SimResult:
         """Simulate `duration` seconds on the grid t0 + k dt.
 
         x0 : state vector (numpy, length nx) or {name: value} over the defaults.
@@ -226,6 +223,7 @@ class HybridIntegrator:
         sens : names of parameters and of initial states ('x0:<state name>') to
                differentiate with respect to. x0_sens (nx, ns) overrides the initial
                sensitivity (for initial states that depend on parameters).
+        progress : callable(t) called after each chunk (for progress reports).
         """
         s = self.system
         nsteps = int(round(duration / self.dt))
@@ -259,7 +257,22 @@ class HybridIntegrator:
         if x0_sens is not None:
             S[: self.nx] = x0_sens
         run = _Run(self, tg, p, u, Ep, ns)
+        run.progress = progress
         return run.go(x, S if ns else None, tuple(mode) if mode else s.initial_mode, sens)
+
+    def value_function(self, mode, names) -> ca.Function:
+        """Function (t, x, p, u) -> the named variables in `mode` (cached; called with
+        horizontally stacked points it evaluates them all)."""
+        key = (tuple(mode), tuple(names))
+        if key not in self._values:
+            s = self.system
+            bad = [n for n in names if n not in s.value_names]
+            if bad:
+                raise InputError(f"unknown variable(s) {bad}")
+            v = s.mode_model(mode).exprs["values"]
+            e = ca.vertcat(*[v[s.value_names.index(n)] for n in names])
+            self._values[key] = ca.Function("vals", [tsym, s.x, s.p, s.u], [e])
+        return self._values[key]
 
     def _value_sens(self, res: SimResult, name):
         s = self.system
@@ -289,6 +302,7 @@ class _Run:
         self.events: list[Event] = []
         self.changes = collections.deque()
         self.stats = {"chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
+        self.progress = None
 
     # ---- integration primitives ----------------------------------------------------------
     def _call(self, F, what, t, **kw):
@@ -515,6 +529,8 @@ class _Run:
                     mode_idx[k + 1: k + 1 + n_acc] = mode_index()
                     k += n_acc
                     x, t_cur = X[k].copy(), tg[k]
+                    if self.progress is not None:
+                        self.progress(t_cur)
                 if hit is None:
                     continue
             # Advance over one interval [t_cur, tg[k+1]] with event checking.

@@ -199,7 +199,11 @@ class ElevationAxis:
               "cylinder.p_b": pb, "valve.x3": x3, "valve.v3": v3}
         for g in ("gyro_barrel", "gyro_hull"):
             x0.update(gyro_initial_state(w_h, al_h, P[f"{g}.wn"], P[f"{g}.zeta"], prefix=g))
-        x0.update(controller_initial_state(P, w_h, pa - pb, prefix="controller"))
+        # The controller sees the gyros' readings (which lag a ramping rate), not the truth.
+        x0.update(controller_initial_state(P, x0["gyro_hull.y"], pa - pb,
+                                           omega_meas0=x0["gyro_barrel.y"],
+                                           rate_ref0=at0("reference.rate_ref"),
+                                           prefix="controller"))
         missing = [n for n in s.state_names if n not in x0]
         if missing:
             raise InputError(f"initial state: no rule for states {missing}")
@@ -216,11 +220,12 @@ class ElevationAxis:
                                 for n in names])
 
     # ---- runs ----------------------------------------------------------------------------
-    def run(self, duration, overrides=None, sens=None):
+    def run(self, duration, overrides=None, sens=None, progress=None):
         p = self.param_vector(overrides)
         x0 = self.initial_state(p)
         x0s = self.initial_state_sens(p, sens) if sens else None
-        return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s)
+        return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s,
+                                   progress=progress)
 
     def describe_road(self) -> dict:
         if self.profile is None:

@@ -1,0 +1,60 @@
+"""Figures of merit: stabilisation error (spec section 8) and step-response metrics."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MIL = 2 * math.pi / 6400          # 1 mil [rad]
+STABILISER_CLASSES_MIL = {"basic": 1.0, "second-generation": 0.5, "director": 0.2}  # thesis 4.5
+
+
+def stabilization(t, error_rad, settle_s=2.0) -> dict:
+    """Peak and RMS of the stabilisation error after `settle_s` (time-weighted RMS on
+    the uniform grid), in mrad and mil."""
+    t, e = np.asarray(t), np.asarray(error_rad)
+    sel = t >= t[0] + settle_s - 1e-12
+    if sel.sum() < 2:
+        raise ValueError(f"settling time {settle_s} s leaves no samples to measure")
+    e = e[sel]
+    peak, rms = float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
+    return {"peak_mrad": peak * 1e3, "rms_mrad": rms * 1e3, "peak_mil": peak / MIL,
+            "rms_mil": rms / MIL, "settle_s": float(settle_s)}
+
+
+def stabiliser_class(peak_mil: float) -> str:
+    """The best class of thesis 4.5 whose accuracy the error meets, or 'none'."""
+    best = "none"
+    for name, limit in STABILISER_CLASSES_MIL.items():
+        if peak_mil <= limit:
+            best = name
+    return best
+
+
+def step_response(t, y, target, t_step=0.0, band=0.02) -> dict:
+    """Overshoot [%], 10-90 % rise time [s] and settling time into +-band [s] of a step
+    from y(t_step) to `target`."""
+    t, y = np.asarray(t), np.asarray(y)
+    sel = t >= t_step
+    t, y = t[sel] - t_step, y[sel]
+    y0 = y[0]
+    h = target - y0
+    if h == 0:
+        raise ValueError("step of zero height")
+    z = (y - y0) / h
+    over = max(0.0, float(z.max() - 1.0) * 100.0)
+
+    def first(level):
+        idx = np.nonzero(z >= level)[0]
+        if not len(idx):
+            return math.nan
+        i = idx[0]
+        if i == 0:
+            return float(t[0])
+        return float(t[i - 1] + (level - z[i - 1]) / (z[i] - z[i - 1]) * (t[i] - t[i - 1]))
+
+    rise = first(0.9) - first(0.1)
+    outside = np.nonzero(np.abs(z - 1.0) > band)[0]
+    settle = float(t[outside[-1] + 1]) if len(outside) and outside[-1] + 1 < len(t) else \
+        (0.0 if not len(outside) else math.nan)
+    return {"overshoot_pct": over, "rise_s": rise, "settling_s": settle}
