@@ -567,7 +567,7 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
              fit_first: int | None = None, per_amplitude: bool = False,
              method: str = "gradient", grid=THESIS_GRID, start=DEFAULT_START,
              model="elevation_axis", rtol: float = 1e-7, atol: float = 1e-9,
-             surface: bool = True, progress=None) -> dict:
+             per_window_grid: bool = False, surface: bool = True, progress=None) -> dict:
     """The whole identification of the `identify` command. Returns a dict with the JSON
     summary under 'summary' and the objects the plots need ('ident', 'fit', 'grid_axes',
     'surface', 'per_amplitude_fits', 'warnings', 'timing')."""
@@ -587,7 +587,7 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
     if method == "gradient":
         res = ident.fit(fit_idx, start)
     else:
-        res = ident.grid(Ks, Ts, fit_idx)
+        res = ident.grid(Ks, Ts, fit_idx, per_window=per_window_grid)
     say(f"{res.method}: K = {res.K:.4g} 1/s, T = {res.T:.4g} s, cost {res.cost:.4g} mm^2, "
         f"{res.iterations} iterations, {res.evaluations} runs, {res.wall_s:.3f} s ({res.message})")
     r, _ = ident.residuals(res.K, res.T)

@@ -203,7 +203,7 @@ class System:
 
     # ---- modes -----------------------------------------------------------------------
     def mode_names(self, mode: tuple) -> str:
-        return ",".join(f"{f.path}={m}" for f, m in zip(self.hybrid, mode)) or "-"
+        return ",".join(f"{f.path or f.name}={m}" for f, m in zip(self.hybrid, mode)) or "-"
 
     def all_modes(self):
         return list(itertools.product(*[f.modes for f in self.hybrid]))

@@ -147,7 +147,11 @@ class _ModeFns:
     def chunk(self, M, dt):
         key = (M, dt)
         if key not in self._chunks:
-            self._chunks[key] = ca.integrator("chunk", "cvodes", self.dae_chunk, 0.0,
+            # CVODES in CasADi 3.8 fails at jumps of a piecewise-constant input on an
+            # output grid (casadi issue 3189); IDAS handles them, so systems with inputs
+            # use IDAS for chunks (the short constant-input steps stay on CVODES).
+            plugin = "idas" if self.dae_chunk["u"].numel() else "cvodes"
+            self._chunks[key] = ca.integrator("chunk", plugin, self.dae_chunk, 0.0,
                                               [dt * (k + 1) for k in range(M)], self.opts)
         return self._chunks[key]
 
@@ -337,13 +341,16 @@ class _Run:
         return np.array(g).ravel(), np.array(gd).ravel()
 
     # ---- events --------------------------------------------------------------------------
-    def gtol(self, fn, t, x, ua):
-        """Per-guard noise level: what a state error of atol (times each state's nominal
-        value) does to the guard. Within it a guard counts as zero."""
+    def gtol(self, fn, t, x, ua, gd):
+        """Per-guard noise level within which a guard counts as zero: what a state error
+        of atol (times each state's nominal value) does to it, plus how far it moves in
+        4 event_tol (an event is placed up to 2 event_tol past its root, and a reset that
+        does not clamp the state leaves the guard that far on the wrong side)."""
         if fn.ng == 0:
             return np.zeros(0)
         gx = np.array(fn.gjac(t, x, self.p, ua)[1])
-        return self.hi.solver_opts["abstol"] * (np.abs(gx) @ self.n)
+        return (self.hi.solver_opts["abstol"] * (np.abs(gx) @ self.n)
+                + 4 * self.hi.event_tol * np.abs(gd))
 
     def _fires_at_entry(self, g, gd, tol):
         """(guard index, 'violated' | 'grazing') of the first guard that fires on entry:
@@ -370,7 +377,7 @@ class _Run:
             fn = self.hi.fns(self.mode)
             if j is None:
                 g, gd = self.guards(fn, t, x, ua)
-                j, kind = self._fires_at_entry(g, gd, self.gtol(fn, t, x, ua))
+                j, kind = self._fires_at_entry(g, gd, self.gtol(fn, t, x, ua, gd))
                 if j < 0:
                     return x, W
             hi_idx, guard = fn.mm.guard_list[j]
@@ -421,24 +428,22 @@ class _Run:
                 "check the friction/stop parameters and the forcing near that time, add "
                 "hysteresis, or raise chatter_count/chatter_window if this is physical")
 
-    def locate(self, fn, ta, xa, tb, ua, cands, ga, gb):
+    def locate(self, fn, ta, xa, tb, ua, cands, ga, gb, tol):
         """Locate the earliest crossing among guards `cands` in (ta, tb].
         Returns (te, x_minus, j) or None if no guard actually crosses."""
         best = None
         for j in cands:
             a, fa = ta, ga[j]
             b, fb = tb, gb[j]
-            if fb >= 0 or fa <= 0:      # a dip, or a start at zero (within noise)
-                # A dip (both ends positive) or a start at zero: find a point on each side.
-                probe = self._probe(fn, ta, xa, tb, ua, j, ga[j], gb[j])
+            if fb >= 0 or fa <= tol[j]:  # a dip, or a start at zero (within noise)
+                probe = self._probe(fn, ta, xa, tb, ua, j, ga[j], gb[j], tol[j])
                 if probe is None:
                     continue
                 (a, fa), (b, fb) = probe
             if best is not None and a >= best[0]:
                 continue
-            xb = None
             side, it = 0, 0
-            while b - a > self.hi.event_tol and it < 200:
+            while b - a > self.hi.event_tol and it < 200 and fa > 0:
                 it += 1
                 c = b - fb * (b - a) / (fb - fa)
                 if not (a < c < b):
@@ -446,7 +451,7 @@ class _Run:
                 xc = self.part(fn, ta, xa, c, ua)
                 fc = self.guards(fn, c, xc, ua)[0][j]
                 if fc < 0:
-                    b, fb, xb = c, fc, xc
+                    b, fb = c, fc
                     if side == -1:
                         fa *= 0.5
                     side = -1
@@ -462,22 +467,40 @@ class _Run:
                 best = (b, xb, j)
         return best
 
-    def _probe(self, fn, ta, xa, tb, ua, j, ga, gb):
-        """For an interval without a plain sign change, find a > 0 point then a < 0 one."""
-        ts = np.linspace(ta, tb, 9)[1:-1]
-        pos, neg = ((ta, ga) if ga > 0 else None), None
-        for c in ts:
-            fc = self.guards(fn, c, self.part(fn, ta, xa, c, ua), ua)[0][j]
-            if fc > 0:
+    def _probe(self, fn, ta, xa, tb, ua, j, ga, gb, tol):
+        """For an interval without a plain sign change (a dip between positive ends, or
+        a start at zero), find a point with g > 0 followed by one with g < 0. A guard that
+        starts at zero and is negative at every sample is searched geometrically towards
+        the start; if it is negative arbitrarily close to it, the crossing is taken at
+        the first sample (a zero-length excursion)."""
+        g_at = lambda c: self.guards(fn, c, self.part(fn, ta, xa, c, ua), ua)[0][j]
+        pos = (ta, ga) if ga > tol else None
+        first_neg = None
+        for c in np.linspace(ta, tb, 9)[1:-1]:
+            fc = g_at(c)
+            if fc > 0 and first_neg is None:
                 pos = (c, fc)
-            elif fc < 0 and pos is not None:
-                neg = (c, fc)
-                break
-        if neg is None and gb < 0 and pos is not None:
-            neg = (tb, gb)
-        if pos is None or neg is None:
+            elif fc < 0:
+                if pos is not None:
+                    return pos, (c, fc)
+                first_neg = first_neg or (c, fc)
+        if pos is not None:
+            return (pos, (tb, gb)) if gb < 0 else None
+        if ga > tol:
             return None
-        return pos, neg
+        neg = first_neg or ((tb, gb) if gb < 0 else None)
+        if neg is None:
+            return None
+        for _ in range(40):              # geometric search towards the start
+            c = ta + 0.125 * (neg[0] - ta)
+            fc = g_at(c)
+            if fc > 0:
+                return (c, fc), neg
+            if fc < 0:
+                neg = (c, fc)
+            if c - ta <= self.hi.event_tol:
+                break
+        return (neg[0], 0.0), neg        # zero-length excursion: the event is at neg
 
     # ---- main loop -----------------------------------------------------------------------
     def go(self, x, S, mode, sens_names):
@@ -502,6 +525,12 @@ class _Run:
         k, t_cur, on_grid = 0, tg[0], True
         M = min(hi.chunk, nt - 1)
         while k < nt - 1:
+            if on_grid and k and self.u.shape[1] and np.any(self.u[k] != self.u[k - 1]):
+                # An input step may push a guard past zero: check as on entry.
+                x, S = self.enter_with_sens(tg[k], x, S, None, self.u[k], None, None)
+                X[k], mode_idx[k] = x, mode_index()
+                if S is not None:
+                    SS[k] = S
             fn = hi.fns(self.mode)
             if on_grid:
                 n_av = min(M, nt - 1 - k)
@@ -514,7 +543,9 @@ class _Run:
                 r = self._call(F, "in a chunk", t_cur, x0=x / self.n, p=pp, u=useg.T)
                 Xc = (np.array(r["xf"]) * self.n[:, None]).T[:n_av]
                 hit = self._scan(fn, k, x, Xc)
-                n_acc = n_av if hit is None else hit
+                if hit is not None and hit[0] > n_av:
+                    hit = None
+                n_acc = n_av if hit is None else hit[0]
                 if n_acc:
                     if S is not None:
                         Fs = fn.fwd(F, ns)
@@ -531,16 +562,17 @@ class _Run:
                     x, t_cur = X[k].copy(), tg[k]
                     if self.progress is not None:
                         self.progress(t_cur)
-                if hit is None:
-                    continue
+                if hit is None or hit[1] == "step":
+                    continue        # a step: the entry check at the loop's top handles it
             # Advance over one interval [t_cur, tg[k+1]] with event checking.
             tb, ua = tg[k + 1], self.u[k]
             xb = self.part(fn, t_cur, x, tb, ua)
             ga, gda = self.guards(fn, t_cur, x, ua)
             gb, gdb = self.guards(fn, tb, xb, ua)
-            cands = list(np.nonzero(self._candidates(
-                ga, gda, gb, gdb, tb - t_cur, self.gtol(fn, t_cur, x, ua)))[0]) if len(ga) else []
-            ev = self.locate(fn, t_cur, x, tb, ua, cands, ga, gb) if len(cands) else None
+            tol = self.gtol(fn, t_cur, x, ua, gda)
+            cands = list(np.nonzero(self._candidates(ga, gda, gb, gdb, tb - t_cur, tol))[0]) \
+                if len(ga) else []
+            ev = self.locate(fn, t_cur, x, tb, ua, cands, ga, gb, tol) if len(cands) else None
             if ev is None:
                 if len(cands):
                     self.stats["false_alarms"] += 1
@@ -607,16 +639,28 @@ class _Run:
         return change
 
     def _scan(self, fn, k, x, Xc):
-        """First interval of the chunk holding a candidate crossing (index), or None."""
+        """First interval of the chunk holding a candidate crossing, or the first grid
+        point where a step of the input pushes a guard past zero: the number of points
+        to accept before handling it and which it is ('cross' | 'step'), or None."""
         if fn.ng == 0:
             return None
         n = len(Xc)
         T = self.tg[k: k + n + 1]
         XX = np.vstack([x[None, :], Xc])
         U = self.u[k: k + n + 1]
-        g, gd = fn.gmap(n + 1)(T[None, :], XX.T, self.p, U.T)
-        g, gd = np.array(g), np.array(gd)
-        tol = self.gtol(fn, T[0], x, U[0])
-        hit = self._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], self.hi.dt, tol).any(axis=0)
-        idx = np.nonzero(hit)[0]
-        return int(idx[0]) if len(idx) else None
+        G = fn.gmap(n + 1)
+        g, gd = (np.array(v) for v in G(T[None, :], XX.T, self.p, U.T))
+        if U.shape[1]:       # guards at interval ends with the interval's own input
+            ge, gde = (np.array(v) for v in G(T[None, :], XX.T, self.p,
+                                              np.vstack([U[:1], U[:-1]]).T))
+        else:
+            ge, gde = g, gd
+        tol = self.gtol(fn, T[0], x, U[0], gd[:, 0])
+        cross = self._candidates(g[:, :-1], gd[:, :-1], ge[:, 1:], gde[:, 1:], self.hi.dt,
+                                 tol).any(axis=0)
+        step = ((ge[:, 1:] >= -tol[:, None]) & (g[:, 1:] < -tol[:, None])).any(axis=0)
+        hit = np.nonzero(cross | step)[0]
+        if not len(hit):
+            return None
+        i = int(hit[0])
+        return (i, "cross") if cross[i] else (i + 1, "step")
