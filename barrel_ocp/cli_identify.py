@@ -64,7 +64,8 @@ def cmd_identify(args):
             raise InputError(f"--write-model {wm} is a directory; name a .toml file")
     record = vd.load_datak(args.data)
     synthetic = _is_synthetic(args.data)
-    out_dir = io.out_dir(args.out)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise InputError(f"--out {args.out} exists and is not a directory")
 
     t0 = time.perf_counter()
     result = idf.identify(record, windows=args.windows, window_s=args.window_s,
@@ -79,6 +80,7 @@ def cmd_identify(args):
     if synthetic:
         summary["note"] = SYNTHETIC_NOTE
     summary["timing"]["total_s"] = time.perf_counter() - t0
+    out_dir = io.out_dir(args.out)      # created only once there is something to write
 
     if not args.no_plots:
         from . import plots_identify as pl
@@ -153,7 +155,7 @@ def register(sub):
         description="Fit the spool model T x3'' + x3' = K (x_d - x3) to step-response windows "
         "of a datak record (N x 3: time s, spool position mm, demand mm; MATLAB v5 .mat or CSV) "
         "by Levenberg-Marquardt with exact sensitivities (default) or by the thesis's grid "
-        "search, with 95 %% confidence intervals. Writes summary.json, fit.png, "
+        "search, with 95 % confidence intervals. Writes summary.json, fit.png, "
         "error_surface.png, steps.png (and amplitude.png) to --out.")
     p.add_argument("--data", required=True, help="datak record: .mat (v5/v7) holding 'datak' or CSV")
     p.add_argument("--windows", choices=("auto", "thesis"), default="auto",

@@ -24,10 +24,13 @@ grid      the thesis's direct search (default K 21:0.1:23, T 0.002:0.0002:0.004)
 
 Uncertainty: 95 % intervals from the Jacobian at the optimum, cov = s^2 (J^T J)^-1 with
 s^2 = SSE / (m - 2) and the Student t quantile for m - 2 degrees of freedom, m the number
-of residual samples. They assume white, independent measurement errors; with model
-mismatch (the real valve is richer than the model) the residuals are correlated and the
-intervals are optimistic: they measure how well the data pin K and T down, not how well
-the model represents the valve. Compare the per-amplitude fits for the latter.
+of residual samples (`ci95`). They assume white, independent measurement errors and exact
+start states. `Identification.start_state_ci` (`ci95_with_start_state` in the summary)
+adds the noise of the estimated start states; on data of the model itself with white
+noise that one holds the truth about 92 % of the time over 40 seeds, the plain one about
+80 %. With model mismatch (the real valve is richer than the model) the residuals are
+correlated and both are optimistic: they say how well the data pin K and T down, not how
+well the model represents the valve. The per-amplitude fits show the latter.
 """
 from __future__ import annotations
 
@@ -60,6 +63,17 @@ DEFAULT_START = "auto"
 FAR_START = (10.0, 0.01)
 
 _LOG_BOUNDS = np.log(np.array([[1e-1, 1e4], [1e-5, 1.0]]))  # rows K, T: [lo, hi]
+
+
+# Long dot products go through einsum, not BLAS: a threaded BLAS call (OpenBLAS wakes its
+# threads for vectors of ~10^4 elements) can cost milliseconds on a machine whose other
+# cores are busy, more than the arithmetic of a whole iteration.
+def _ss(v) -> float:
+    return float(np.einsum("i,i->", v, v))
+
+
+def _gram(J) -> np.ndarray:
+    return np.einsum("ij,ik->jk", J, J)
 
 
 # ------------------------------------------------------------------------------ simulation
@@ -261,7 +275,7 @@ class Identification:
     def _summary(self, K, T, r, J, idx):
         """Cost, RMS and the 95 % intervals from the Jacobian at (K, T)."""
         rr = r[:, idx][self.mask[:, idx]]
-        sse = float(rr @ rr)
+        sse = _ss(rr)
         m = rr.size
         out = {"sse": sse, "cost": sse / idx.size, "rms_mm": math.sqrt(sse / m),
                "n_samples": m}
@@ -272,7 +286,7 @@ class Identification:
             scale = np.array([K, T])
             Js = Jm * scale                                 # well-conditioned columns
             try:
-                cov = s2 * np.linalg.inv(Js.T @ Js) * np.outer(scale, scale)
+                cov = s2 * np.linalg.inv(_gram(Js)) * np.outer(scale, scale)
                 sd = np.sqrt(np.clip(np.diag(cov), 0, None))
                 q = float(stats.t.ppf(0.975, m - 2))
                 for k, (name, val) in enumerate((("K", K), ("T", T))):
@@ -284,6 +298,47 @@ class Identification:
         out["ci95"], out["std"] = ci, std
         return out
 
+    def start_state_ci(self, res: "FitResult", use=None, n_fit: int = vd.STATE_FIT_SAMPLES) -> dict:
+        """95 % intervals that also carry the uncertainty of the windows' start states.
+
+        Each window starts from (x0, v0) estimated by a straight line through the `n_fit`
+        samples up to its step instant (`valvedata`), so their noise moves the fitted K, T
+        too; the plain intervals (`FitResult.ci95`) leave that out and come out about 1.6
+        times too narrow on data of the model itself with white LVDT noise. Here
+        cov = s^2 (J^T J)^-1 + sum_j G_j C_j G_j^T, with G_j = -(J^T J)^-1 J_j^T Phi_j the
+        response of (K, T) to window j's start state, Phi_j = d y_j / d(x0_j, v0_j) from one
+        more integrator run (sensitivities w.r.t. the initial state of the first valve; the
+        spool model is linear in its state, so Phi is the same for every window), and
+        C_j = s^2 (X^T X)^-1 the covariance of the line fit (X = [1, t] on the n_fit
+        samples ending at the step). Returns {"K": [lo, hi], "T": [lo, hi]}.
+        """
+        idx = self._use(use)
+        K, T = res.K, res.T
+        r, J = self.residuals(K, T, sens=True)
+        x = np.zeros(len(self.sim.system.state_names))
+        rr = self.sim.integrator.run(self.sim.duration, x0=x, params=self.sim.params(K, T),
+                                     u=np.zeros((self.n, len(self.sim.system.input_names))),
+                                     sens=[f"x0:{self.sim.system.state_names[self.sim.ix3[0]]}",
+                                           f"x0:{self.sim.system.state_names[self.sim.iv3[0]]}"])
+        self.sim.runs += 1
+        Phi = rr.sens[:, self.sim.ix3[0], :]                # (n, 2): mm/mm, mm/(mm/s)
+        rv = r[:, idx][self.mask[:, idx]]
+        m = rv.size
+        s2 = _ss(rv) / (m - 2)
+        Jm = J[:, idx, :][self.mask[:, idx]]
+        Ainv = np.linalg.inv(_gram(Jm))
+        tt = -self.dt * np.arange(n_fit)[::-1]
+        X = np.column_stack([np.ones(n_fit), tt])
+        C = s2 * np.linalg.inv(X.T @ X)
+        cov = s2 * Ainv
+        for j in idx:
+            mk = self.mask[:, j]
+            G = -Ainv @ np.einsum("ij,ik->jk", J[mk, j, :], Phi[mk])
+            cov = cov + G @ C @ G.T
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+        q = float(stats.t.ppf(0.975, m - 2))
+        return {"K": [K - q * sd[0], K + q * sd[0]], "T": [T - q * sd[1], T + q * sd[1]]}
+
     # -- gradient method -------------------------------------------------------------------
     def fit(self, use=None, start=DEFAULT_START, *, max_iter: int = 60, xtol: float = 1e-7,
             ftol: float = 1e-10, gtol: float = 1e-10, max_step: float = 1.0) -> FitResult:
@@ -292,10 +347,17 @@ class Identification:
         Each iteration solves (A + lam diag(A)) h = -g with A = Jz^T Jz, g = Jz^T r, limits
         the step to |h|_inf <= `max_step` (a trust region in log space: at most a factor
         e per iteration), clips z to K in [0.1, 1e4] 1/s, T in [1e-5, 1] s, and accepts the
-        step if the cost falls (Nielsen's damping update). Every trial point is simulated
-        with sensitivities, so an accepted step needs no second run. Stops when the step
-        (relative change of K and T) is below `xtol`, the relative cost decrease of an
-        accepted step below `ftol`, or the scaled gradient below `gtol`.
+        step if the cost falls (Nielsen's damping update). A parameter at its bound that
+        the gradient pushes outwards is held (projected step). Every trial point is
+        simulated with sensitivities, so an accepted step needs no second run. Far from the
+        optimum the linearisation under-predicts the useful step (a response much too fast
+        or too slow), so a step that worked well (gain ratio > 0.75) is extrapolated by
+        doubling while the cost keeps falling, with cheap runs without sensitivities, up to
+        the trust region. Stops when the predicted decrease is below `ftol` times the cost,
+        the step (relative change of K and T) below `xtol`, the relative cost decrease of
+        an accepted step below `ftol`, or the scaled gradient below `gtol`.
+        `iterations` counts the linear solves (accepted or rejected steps), `evaluations`
+        every integrator run.
         """
         idx = self._use(use)
         t_start = _time.perf_counter()
@@ -322,14 +384,14 @@ class Identification:
         except NumericalError as e:
             raise NumericalError(f"valve fit: the start point K = {K0:g}, T = {T0:g} cannot be "
                                  f"simulated ({e}); give another --start") from None
-        F = 0.5 * float(rv @ rv)
+        F = 0.5 * _ss(rv)
         lam, nu = 1e-3, 2.0
         lo, hi = _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1]
         history = [(float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size)]
         it, converged, message = 0, False, "iteration limit reached"
         while it < max_iter:
-            A = Jz.T @ Jz
-            g = Jz.T @ rv
+            A = _gram(Jz)
+            g = np.einsum("ij,i->j", Jz, rv)
             d = np.maximum(np.diag(A), 1e-300)
             # active bounds: a parameter at its bound that the gradient pushes outwards
             free = ~(((z <= lo + 1e-12) & (g > 0)) | ((z >= hi - 1e-12) & (g < 0)))
@@ -358,7 +420,7 @@ class Identification:
                 break
             try:
                 r_n, J_n, rv_n, Jz_n = evaluate(z + h)
-                F_n = 0.5 * float(rv_n @ rv_n)
+                F_n = 0.5 * _ss(rv_n)
             except NumericalError:
                 F_n = math.inf
             rho = (F - F_n) / pred
@@ -380,7 +442,7 @@ class Identification:
                     if best is not h:
                         h = best
                         r_n, J_n, rv_n, Jz_n = evaluate(z + h)
-                        F_n = 0.5 * float(rv_n @ rv_n)
+                        F_n = 0.5 * _ss(rv_n)
                 small = (F - F_n) <= ftol * F
                 z, r, J, rv, Jz, F = z + h, r_n, J_n, rv_n, Jz_n, F_n
                 history.append((float(np.exp(z[0])), float(np.exp(z[1])), 2 * F / idx.size))
@@ -438,7 +500,7 @@ class Identification:
                     y, _ = single.run(K, T, self.x0[w:w + 1], self.v0[w:w + 1],
                                       self.demand[:, w:w + 1])
                     e = np.where(self.mask[:, w], y[:, 0] - self.meas0[:, w], 0.0)
-                    ee += float(e @ e)
+                    ee += _ss(e)
                 C[i, j] = ee / idx.size
         evaluations = self.sim.runs + (single.runs if single else 0) - runs0
         i, j = np.unravel_index(int(np.argmin(C)), C.shape)
@@ -447,10 +509,11 @@ class Identification:
         r, J = self.residuals(K, T, sens=with_ci)
         summ = self._summary(K, T, r, J, idx)
         edge = i in (0, Ks.size - 1) or j in (0, Ts.size - 1)
-        msg = "best grid point" + ("; on the grid's edge: the optimum may lie outside" if edge else "")
+        msg = ("best grid point" + (" (one run per grid point and window)" if per_window else "")
+               + ("; on the grid's edge: the optimum may lie outside" if edge else ""))
         return FitResult(K=K, T=T, cost=float(C[i, j]), sse=summ["sse"], rms_mm=summ["rms_mm"],
                          ci95=summ["ci95"], std=summ["std"],
-                         method="grid-per-window" if per_window else "grid",
+                         method="grid",
                          iterations=int(C.size), evaluations=int(evaluations), converged=not edge,
                          message=msg, wall_s=wall, n_windows=int(idx.size),
                          n_samples=summ["n_samples"],
@@ -577,12 +640,12 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
     wins, warnings = load_windows(record, windows, window_s)
     for w in warnings:
         say(f"warning: {w}")
+    fit_idx, check_idx = _split([w for w in wins if w.usable], wins, fit_first)
+    Ks, Ts = grid_axes(grid)
     t0 = _time.perf_counter()
     ident = Identification(wins, model, rtol=rtol, atol=atol)
     build_s = _time.perf_counter() - t0
     say(f"model built ({len(ident.windows)} windows in one rig, {build_s:.2f} s)")
-    fit_idx, check_idx = _split(ident.windows, wins, fit_first)
-    Ks, Ts = grid_axes(grid)
     t1 = _time.perf_counter()
     if method == "gradient":
         res = ident.fit(fit_idx, start)
@@ -590,12 +653,13 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
         res = ident.grid(Ks, Ts, fit_idx, per_window=per_window_grid)
     say(f"{res.method}: K = {res.K:.4g} 1/s, T = {res.T:.4g} s, cost {res.cost:.4g} mm^2, "
         f"{res.iterations} iterations, {res.evaluations} runs, {res.wall_s:.3f} s ({res.message})")
+    ci_start = ident.start_state_ci(res, fit_idx)
     r, _ = ident.residuals(res.K, res.T)
     rms_w = ident.window_rms(res.K, res.T, r)
     validation = None
     if check_idx:
         rc = r[:, check_idx][ident.mask[:, check_idx]]
-        validation = float(math.sqrt(rc @ rc / rc.size))
+        validation = math.sqrt(_ss(rc) / rc.size)
     amp_rows, amp_fits = None, []
     if per_amplitude:
         groups: dict[float, list[int]] = {}
@@ -639,6 +703,7 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
         "wall_s": res.wall_s,
         "evaluations": res.evaluations, "converged": res.converged, "message": res.message,
         "start": list(res.start) if res.start else None,
+        "ci95_with_start_state": ci_start,
         "std": res.std, "n_samples": res.n_samples,
         "windows_mode": windows, "thesis_result": THESIS_RESULT,
         "data": record.source,
@@ -648,7 +713,8 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
     })
     if method == "grid":
         summary["grid"] = {"K": [float(Ks[0]), float(Ks[-1]), int(Ks.size)],
-                           "T": [float(Ts[0]), float(Ts[-1]), int(Ts.size)]}
+                           "T": [float(Ts[0]), float(Ts[-1]), int(Ts.size)],
+                           "per_window": bool(per_window_grid)}
     out = {"summary": summary, "ident": ident, "fit": res, "fit_idx": fit_idx,
            "check_idx": check_idx, "per_amplitude_fits": amp_fits, "warnings": warnings,
            "grid_axes": (Ks, Ts)}

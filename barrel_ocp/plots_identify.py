@@ -64,7 +64,7 @@ def error_surface(path, Ks, Ts, C, marks=None, title="", note=""):
         levels = np.quantile(C, np.linspace(0, 1, 16))
         levels = np.unique(levels)
         cs = ax2.contourf(Ts * 1e3, Ks, C, levels=levels if levels.size > 1 else 10, cmap="viridis")
-        fig.colorbar(cs, ax=ax2, label="cost [mm$^2$]")
+        fig.colorbar(cs, ax=ax2, label="cost [mm$^2$]", format="%.3g")
     styles = ["o", "s", "^", "D", "v"]
     for k, (lab, (K, T)) in enumerate((marks or {}).items()):
         ax2.plot(T * 1e3, K, styles[k % len(styles)], mfc="none", mec=f"C{k + 1}", mew=1.8,

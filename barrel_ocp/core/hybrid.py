@@ -281,19 +281,24 @@ class HybridIntegrator:
     def _value_sens(self, res: SimResult, name):
         s = self.system
         j = s.value_names.index(name)
-        out = np.empty((len(res.t), len(res.sens_names)))
-        Ep = np.zeros((len(res.params), len(res.sens_names)))
+        ns = len(res.sens_names)
+        out = np.empty((len(res.t), ns))
+        Ep = np.zeros((len(res.params), ns))
         for k, n in enumerate(res.sens_names):
             if n in s.param_names:
                 Ep[s.param_names.index(n), k] = 1.0
         for mi, mode in enumerate(res.modes):
-            mm = s.mode_model(mode)
-            v = mm.exprs["values"][j]
+            sel = np.nonzero(res.mode_index == mi)[0]
+            if not len(sel):
+                continue
+            v = s.mode_model(mode).exprs["values"][j]
             fj = ca.Function("vj", [tsym, s.x, s.p, s.u],
                              [ca.jacobian(v, s.x), ca.jacobian(v, s.p)])
-            for i in np.nonzero(res.mode_index == mi)[0]:
-                vx, vp = fj(res.t[i], res.x[i, : self.nx], res.params, res.u[i])
-                out[i] = np.array(vx) @ res.sens[i, : self.nx] + np.array(vp) @ Ep
+            vx, vp = fj(res.t[sel][None, :], res.x[sel, : self.nx].T, res.params,
+                        res.u[sel].T if res.u.shape[1] else np.zeros((0, len(sel))))
+            vx = np.array(vx).reshape(self.nx, len(sel), order="F").T     # (n, nx)
+            vp = np.array(vp).reshape(len(res.params), len(sel), order="F").T
+            out[sel] = np.einsum("ij,ijk->ik", vx, res.sens[sel, : self.nx]) + vp @ Ep
         return out
 
 

@@ -100,11 +100,13 @@ class ElevationAxis:
 
     model : path or shipped name; road/hull/dff override the model file's [options].
     reference : 'zero' | 'step' | 'sat_sine' (the controller's reference generator).
+    quadratures : callable(system) -> {name: SX integrand in model variables}, integrated
+        with the states (integral costs, with sensitivities).
     """
 
     def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
                  reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
-                 chunk=200):
+                 chunk=200, quadratures=None):
         self.model = load_model(model)
         opt = self.model.section("options")
         self.options = opt
@@ -142,7 +144,8 @@ class ElevationAxis:
         self.dt = float(dt or opt.get("dt_s", 1e-3))
         self.integrator = HybridIntegrator(
             self.system, self.dt, rtol=float(rtol or opt.get("rtol", 1e-7)),
-            atol=float(atol or opt.get("atol", 1e-9)), chunk=chunk)
+            atol=float(atol or opt.get("atol", 1e-9)), chunk=chunk,
+            quadratures=quadratures(self.system) if quadratures else None)
         self._x0_fn = self._initial_state_function()
 
     # ---- parameters ---------------------------------------------------------------------
@@ -173,8 +176,9 @@ class ElevationAxis:
         except InputError as e:
             raise InputError(f"{self.model.path}: {e}") from None
 
-    def value(self, p, name) -> float:
-        return float(p[self.system.param_names.index(name)])
+    def sym(self, name):
+        """The SX symbol of a model variable (for quadratures and constraints)."""
+        return self.system.var_by_name[name].sym
 
     # ---- initial state (spec 7a) ---------------------------------------------------------
     def _initial_state_function(self):

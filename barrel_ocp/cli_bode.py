@@ -1,0 +1,81 @@
+"""`barrel-ocp bode`: frequency responses, fits, feed-forward and margins (CLI layer only)."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from .errors import InputError
+
+
+def _freqs(text):
+    """'1,2.5,10' -> [1.0, 2.5, 10.0] (Hz, positive, finite)."""
+    try:
+        vals = [float(v) for v in str(text).replace(" ", "").split(",") if v != ""]
+    except ValueError:
+        raise InputError(f"--freqs {text!r}: give comma-separated frequencies in Hz, "
+                         "e.g. 1,5,10") from None
+    if not vals or not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(f"--freqs {text!r}: frequencies must be positive finite numbers [Hz]")
+    return vals
+
+
+def register(sub):
+    b = sub.add_parser("bode", help="frequency responses G_u, G_d, fits, G_ff and margins",
+                       description="Open-loop frequency responses of the plant (only the "
+                       "valve's LVDT loop closed, Coulomb friction off, thesis Section 3.2): "
+                       "G_u (velocity command through k_s to barrel rate) and G_d (hull rate "
+                       "to barrel rate) at the Table 1 frequencies and on a fine grid, their "
+                       "fits of the orders of (3.2)-(3.3), the feed-forward G_ff = -G_d/G_u "
+                       "made proper (3.5), loop margins, closed-loop poles and the "
+                       "load-pressure feedback study.")
+    b.add_argument("--method", choices=("linear", "sweep"), default="linear",
+                   help="linear: exact linearisation (default); sweep: simulated sine tests "
+                   "of 0.1 rad/s through the nonlinear model")
+    b.add_argument("--out", default="out/bode", help="output directory (default out/bode)")
+    b.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
+    b.add_argument("--model", default="elevation_axis", help="model file (default: shipped elevation_axis)")
+    b.add_argument("--pole", type=float, default=700.0, metavar="RAD_S",
+                   help="poles added to -G_d/G_u to make G_ff proper [rad/s] (default 700)")
+    b.add_argument("--freqs", default=None, metavar="HZ,HZ,...",
+                   help="frequencies [Hz] instead of the fine grid (linear) or of the Table 1 "
+                   "frequencies (sweep)")
+    b.set_defaults(func=run)
+
+
+def run(args):
+    from . import io, plots_bode
+    from .linear import bode_report
+    from .systems.elevation_axis import ElevationAxis
+
+    if not (math.isfinite(args.pole) and args.pole > 0):
+        raise InputError(f"--pole {args.pole} rad/s must be a positive number")
+    freqs = _freqs(args.freqs) if args.freqs is not None else None
+    out = io.out_dir(args.out)
+    t0 = time.perf_counter()
+    axis = ElevationAxis(args.model)
+
+    def progress(which, f, r):
+        if not args.json:
+            sys.stderr.write(f"  sweep {which} {f:7.3g} Hz: {r['db']:8.3f} dB "
+                             f"{r['phase_deg']:8.2f} deg ({r['wall_s']:.2f} s)\n")
+
+    summary, data = bode_report(axis, args.method, args.pole, freqs, progress=progress)
+    io.write_json(out / "summary.json", summary)
+    plots_bode.bode(out / "bode.png", summary, data)
+    plots_bode.gff(out / "gff.png", summary, data)
+    plots_bode.lpfb(out / "lpfb.png", summary, data)
+    if args.json:
+        print(io.dumps(summary))
+    else:
+        m = summary["margins"]
+        pk = summary["Gd_peak"]
+        sys.stderr.write(
+            f"G_d peak {pk['db']:.1f} dB at {pk['freq_hz']:.2f} Hz (hydraulic resonance, damping "
+            f"{pk['damping']:.2g}); G_u(0) = {summary['Gu_dc_db']:.3f} dB; closed loop min damping "
+            f"{m['min_damping']:.4f} at {m['least_damped_hz']:.2f} Hz; velocity loop GM "
+            f"{m['velocity_loop']['gm_min_db']:.2f} dB, crossover "
+            f"{m['velocity_loop']['crossover_hz']:.2f} Hz; position loop PM "
+            f"{m['position_loop']['pm_at_crossover_deg']:.1f} deg at "
+            f"{m['position_loop']['crossover_hz']:.2f} Hz; {time.perf_counter() - t0:.1f} s; "
+            f"wrote {out}/\n")

@@ -1,0 +1,74 @@
+"""`barrel-ocp tune`: optimal PID and feed-forward gains (CLI layer only)."""
+from __future__ import annotations
+
+import sys
+import time
+
+
+def register(sub):
+    s = sub.add_parser("tune", help="optimal PID and feed-forward gains (gradient-based, through the hybrid model)",
+                       description="Tune the position PI, velocity PID, velocity and disturbance "
+                       "feed-forward and load-pressure feedback gains by SLSQP with exact "
+                       "gradients through the hybrid model (friction, stops, valve limits).")
+    s.add_argument("--model", default="elevation_axis", help="model file (default: shipped elevation_axis)")
+    s.add_argument("--objective", default=None, metavar="FILE",
+                   help="TOML with a [tune] table replacing the model file's")
+    s.add_argument("--free", default=None, metavar="LIST",
+                   help="comma-separated gains to tune (others frozen), e.g. vel_kp,vel_ki")
+    s.add_argument("--from", dest="start", default=None, metavar="FILE",
+                   help="start gains (a gains TOML; default: the model file's, Table 2)")
+    s.add_argument("--max-iter", type=int, default=30, metavar="N", help="SLSQP iterations (default 30)")
+    s.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes for the road cases (default: cores)")
+    s.add_argument("--no-gradient-check", action="store_true", help="skip the finite-difference check")
+    s.add_argument("--out", default="out/tune", help="output directory (default out/tune)")
+    s.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
+    s.set_defaults(func=run)
+
+
+def run(args):
+    from . import io, plots_tune
+    from .errors import InputError
+    from .params import write_toml
+    from .simulate import read_gains
+    from .tune import tune
+
+    out = io.out_dir(args.out)
+    free = [k.strip() for k in args.free.split(",") if k.strip()] if args.free else None
+    if args.free is not None and not free:
+        raise InputError("--free needs at least one gain name")
+    start = None
+    if args.start:
+        start = {k.split(".", 1)[1]: v for k, v in read_gains(args.start).items()}
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers {args.workers} must be >= 1")
+    t0 = time.perf_counter()
+    say = lambda m: (sys.stderr.write(m + "\n"), sys.stderr.flush())
+    res = tune(args.model, args.objective, start, free, args.max_iter, say, args.workers,
+               not args.no_gradient_check)
+    wall = time.perf_counter() - t0
+    write_toml(out / "gains.toml", {"meta": {"source": "barrel-ocp tune", "model": args.model,
+                                             "objective_initial": res.objective_initial,
+                                             "objective_final": res.objective_final},
+                                    "gains": res.gains})
+    cases = [{"name": a["name"], "speed_kmh": a["speed_kmh"],
+              "peak_mrad_initial": a["peak_mrad"], "peak_mrad": b["peak_mrad"],
+              "rms_mrad_initial": a["rms_mrad"], "rms_mrad": b["rms_mrad"]}
+             for a, b in zip(res.cases_initial, res.cases_final)]
+    step = {k: res.step_final[k] for k in ("overshoot_pct", "rise_s", "settling_s")}
+    summary = {"gains_initial": res.gains_initial, "gains": res.gains,
+               "objective": {"initial": res.objective_initial, "final": res.objective_final},
+               "cases": cases, "step": step,
+               "step_initial": {k: res.step_initial[k] for k in ("overshoot_pct", "rise_s", "settling_s")},
+               "margins": res.margins, "iterations": res.iterations,
+               "gradient_check": res.gradient_check, "converged": res.success,
+               "message": res.message, "history": res.history, "wall_s": wall}
+    io.write_json(out / "summary.json", summary)
+    plots_tune.convergence(out / "convergence.png", res.history)
+    plots_tune.before_after(out / "before_after.png", args.model, res)
+    if args.json:
+        print(io.dumps(summary))
+    else:
+        say(f"objective {res.objective_initial:.4g} -> {res.objective_final:.4g} in "
+            f"{res.iterations} iterations ({wall:.0f} s); min damping "
+            f"{res.margins['min_damping']:.3f}; wrote {out}/gains.toml")

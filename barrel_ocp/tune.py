@@ -1,0 +1,505 @@
+"""Optimal tuning of the cascaded PID and feed-forward gains on the full nonlinear hybrid
+model, with exact gradients from the project's integrator (sensitivities through the
+stick/slip and stop events).
+
+Problem (all of it stated in the model file's [tune] table or an --objective TOML):
+
+    minimise   sum_c w_c ISE_c(g) / ISE_c(g0)  +  w_s ITAE_step(g) / ITAE_step(g0)
+    subject to overshoot of the step <= overshoot_max          (thesis 4.5: 15 %)
+               max |x_d| / x_max <= 1 on every road case        (spool demand limit)
+               damping of every closed-loop pole >= min_damping  (linearised loop)
+               lo <= g <= hi
+
+ISE_c = integral of the squared stabilisation error of road case c; ITAE = integral of
+t |e| of a step that stays clear of the stops. Maxima are aggregated smoothly
+(Kreisselmeier-Steinhauser), so every function has a gradient. The NLP is solved by
+scipy's SLSQP on variables scaled to [0, 1] by their bounds; the road cases run in
+parallel worker processes.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.optimize
+
+from . import metrics
+from .components.road import sine_amplitude_for_peak_hull_rate
+from .errors import InputError, NumericalError
+from .params import load_model
+from .simulate import GAINS
+
+GAIN_UNITS = GAINS
+
+
+@dataclass
+class RoadCase:
+    name: str
+    speed_kmh: float
+    duration_s: float
+    peak_hull_rate: float | None = None
+    weight: float = 1.0
+
+
+@dataclass
+class StepCase:
+    height_rad: float = 0.02
+    time_s: float = 0.1
+    rise_s: float = 0.05
+    duration_s: float = 1.5
+    weight: float = 1.0
+
+
+@dataclass
+class Objective:
+    cases: list
+    step: StepCase
+    bounds: dict                     # gain -> (lo, hi)
+    free: list
+    overshoot_max: float = 0.15
+    min_damping: float = 0.05
+    spool_limit: bool = True
+    dither: bool = False
+    rtol: float = 1e-7
+    atol: float = 1e-9
+    ks_rho: float = 400.0
+    source: str = ""
+
+
+def load_objective(model_path="elevation_axis", objective_path=None) -> Objective:
+    """The tuning problem from the model file's [tune] table, or from `objective_path`."""
+    src = objective_path or model_path
+    mf = load_model(src)
+    t = mf.data.get("tune")
+    if not isinstance(t, dict):
+        raise InputError(f"{mf.path}: no [tune] table (objective, cases, bounds)")
+    where = mf.path
+
+    def num(d, k, default=None, lo=-math.inf, hi=math.inf, ctx=""):
+        v = d.get(k, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"{where}: {ctx}{k} = {v!r} is not a finite number")
+        if not lo <= v <= hi:
+            raise InputError(f"{where}: {ctx}{k} = {v!r} is outside [{lo:g}, {hi:g}]")
+        return float(v)
+
+    cases = []
+    for i, c in enumerate(t.get("cases", [])):
+        ctx = f"tune.cases[{i}]."
+        if not isinstance(c, dict) or "speed_kmh" not in c:
+            raise InputError(f"{where}: {ctx[:-1]} needs name, speed_kmh, duration_s")
+        phr = c.get("peak_hull_rate")
+        cases.append(RoadCase(str(c.get("name", f"case{i}")), num(c, "speed_kmh", lo=1e-3, hi=100, ctx=ctx),
+                              num(c, "duration_s", 20.0, lo=0.5, hi=600, ctx=ctx),
+                              None if phr is None else num(c, "peak_hull_rate", lo=1e-9, ctx=ctx),
+                              num(c, "weight", 1.0, lo=0, ctx=ctx)))
+    if not cases:
+        raise InputError(f"{where}: [tune] has no road cases ([[tune.cases]])")
+    st = t.get("step", {})
+    step = StepCase(num(st, "height_rad", 0.02, lo=1e-6, hi=0.3, ctx="tune.step."),
+                    num(st, "time_s", 0.1, lo=0, ctx="tune.step."),
+                    num(st, "rise_s", 0.05, lo=1e-4, ctx="tune.step."),
+                    num(st, "duration_s", 1.5, lo=0.1, hi=60, ctx="tune.step."),
+                    num(st, "weight", 1.0, lo=0, ctx="tune.step."))
+    bounds = {}
+    for k, v in t.get("bounds", {}).items():
+        if k not in GAINS:
+            raise InputError(f"{where}: tune.bounds: unknown gain {k!r}; allowed: {', '.join(GAINS)}")
+        if (not isinstance(v, list) or len(v) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+                or not all(math.isfinite(x) for x in v) or not v[0] < v[1]):
+            raise InputError(f"{where}: tune.bounds.{k} = {v!r} must be [lo, hi] with lo < hi")
+        bounds[k] = (float(v[0]), float(v[1]))
+    free = t.get("free", list(bounds))
+    check_free(free, bounds, where)
+    con = t.get("constraints", {})
+    return Objective(cases, step, bounds, list(free),
+                     num(con, "overshoot_max", 0.15, lo=0, hi=10, ctx="tune.constraints."),
+                     num(con, "min_damping", 0.05, lo=-1, hi=1, ctx="tune.constraints."),
+                     bool(con.get("spool_limit", True)), bool(t.get("dither", False)),
+                     num(t, "rtol", 1e-7, lo=1e-12, hi=1e-2), num(t, "atol", 1e-9, lo=1e-14, hi=1e-2),
+                     num(t, "ks_rho", 400.0, lo=1, hi=1e6), where)
+
+
+def check_free(free, bounds, where):
+    if not isinstance(free, list) or not free:
+        raise InputError(f"{where}: free gains must be a non-empty list")
+    for k in free:
+        if k not in GAINS:
+            raise InputError(f"{where}: unknown gain {k!r} to tune; allowed: {', '.join(GAINS)}")
+        if k not in bounds:
+            raise InputError(f"{where}: gain {k} is free but has no bounds (tune.bounds.{k})")
+
+
+def ks_max(v, dv, rho):
+    """Smooth maximum (Kreisselmeier-Steinhauser) of samples v (n,) and its gradient
+    from dv (n, ns): >= max(v), within log(n)/rho of it."""
+    m = float(np.max(v))
+    w = np.exp(rho * (v - m))
+    s = w.sum()
+    return m + math.log(s) / rho, (w / s) @ dv
+
+
+# ---- one process's evaluator -------------------------------------------------------------
+class Evaluator:
+    """Builds the road and step models once and evaluates cases (with gradients)."""
+
+    def __init__(self, model, objective: Objective):
+        from .systems.elevation_axis import ElevationAxis
+        self.obj = objective
+
+        def quad_road(s):
+            e = s.var_by_name["barrel.flange.phi"].sym - s.var_by_name["reference.theta.value"].sym
+            return {"ise": e**2}
+
+        st = objective.step
+
+        def quad_step(s):
+            from .core import time as t
+            e = s.var_by_name["barrel.flange.phi"].sym - s.var_by_name["reference.theta.value"].sym
+            eps = 1e-4 * st.height_rad
+            return {"itae": ca.if_else(t > st.time_s, (t - st.time_s) * ca.sqrt(e**2 + eps**2) - (t - st.time_s) * eps, 0)}
+
+        kw = dict(dither=objective.dither, rtol=objective.rtol, atol=objective.atol)
+        self.road = ElevationAxis(model, road="sine", quadratures=quad_road, **kw)
+        self.stepax = ElevationAxis(model, road="sine", reference="step", quadratures=quad_step,
+                                    overrides={"reference.step_rad": st.height_rad,
+                                               "reference.step_time_s": st.time_s,
+                                               "reference.step_rise_s": st.rise_s,
+                                               "road.amplitude": 0.0}, **kw)
+        self.lin = ClosedLoop(self.road)
+
+    def overrides(self, gains: dict) -> dict:
+        return {f"controller.{k}": v for k, v in gains.items()}
+
+    def road_case(self, case: RoadCase, gains: dict, free, grad=True):
+        ax = self.road
+        ov = self.overrides(gains)
+        ov["road.speed"] = case.speed_kmh / 3.6
+        if case.peak_hull_rate is not None:
+            ov["road.amplitude"] = sine_amplitude_for_peak_hull_rate(
+                case.peak_hull_rate, case.speed_kmh / 3.6, ax.values["road.wavelength"])
+        sens = [f"controller.{k}" for k in free] if grad else None
+        r = ax.run(case.duration_s, ov, sens=sens)
+        e = r.value("barrel.flange.phi") - r.value("reference.theta_ref")
+        out = {"ise": r.quad("ise"), "metrics": metrics.stabilization(r.t, e, ax.settle_s),
+               "events": len(r.events)}
+        xmax = ax.values["valve.x_max"]
+        xd = r.value("controller.x_d")
+        v = np.sqrt(xd**2 + (1e-6 * xmax) ** 2) / xmax
+        if grad:
+            out["d_ise"] = r.quad_sens("ise")
+            dxd = r.value_sens("controller.x_d")
+            out["spool"], out["d_spool"] = ks_max(v, (xd / (v * xmax**2))[:, None] * dxd, self.obj.ks_rho)
+        else:
+            out["spool"] = ks_max(v, np.zeros((len(v), 1)), self.obj.ks_rho)[0]
+        return out
+
+    def step_case(self, gains: dict, free, grad=True):
+        ax, st = self.stepax, self.obj.step
+        ov = self.overrides(gains)
+        ov.update({"road.speed": 1.0})
+        sens = [f"controller.{k}" for k in free] if grad else None
+        r = ax.run(st.duration_s, ov, sens=sens)
+        y = r.value("barrel.flange.phi")
+        z = y / st.height_rad - 1.0
+        out = {"itae": r.quad("itae"), "response": metrics.step_response(r.t, y, st.height_rad, st.time_s),
+               "t": r.t, "y": y}
+        if grad:
+            out["d_itae"] = r.quad_sens("itae")
+            dz = r.value_sens("barrel.flange.phi") / st.height_rad
+            out["overshoot"], out["d_overshoot"] = ks_max(z, dz, self.obj.ks_rho * 10)
+        else:
+            out["overshoot"] = ks_max(z, np.zeros((len(z), 1)), self.obj.ks_rho * 10)[0]
+        return out
+
+
+class ClosedLoop:
+    """The linearised closed loop at the static operating point (no road, no dither,
+    Coulomb friction off, joint slipping: the loop's small-signal dynamics), as a CasADi
+    function of the parameters, with the damping of its least-damped pole and the exact
+    gradient of that damping (left/right eigenvectors)."""
+
+    def __init__(self, axis):
+        s = axis.system
+        self.axis = axis
+        mm = s.mode_model(("slip+",))
+        from .core import time as t
+        A = ca.jacobian(mm.exprs["xdot"], s.x)
+        x0 = axis._x0_fn(s.p)[0]
+        A = ca.substitute(ca.substitute(A, t, 0.0), s.x, x0)
+        self.n = A.shape[0]
+        self.A = ca.Function("A", [s.p], [A, ca.jacobian(ca.vec(A), s.p)])
+        self.names = s.state_names
+
+    def params(self, gains):
+        ov = {f"controller.{k}": v for k, v in gains.items()}
+        ov.update({"road.amplitude": 0.0, "controller.dither_amp": 0.0, "joint.T_c": 0.0,
+                   "road.speed": 1.0})
+        return self.axis.param_vector(ov)
+
+    def poles(self, gains, zero_tol=1e-6):
+        A = np.array(self.A(self.params(gains))[0])
+        lam = np.linalg.eigvals(A)
+        keep = np.abs(lam) > zero_tol
+        return lam, keep
+
+    def min_damping(self, gains, free=None, zero_tol=1e-6):
+        """(zeta_min, f_hz, gradient w.r.t. the `free` gains or None, zero modes)."""
+        p = self.params(gains)
+        A, dA_all = (np.array(m) for m in self.A(p))
+        lam, V = np.linalg.eig(A)
+        keep = np.nonzero(np.abs(lam) > zero_tol)[0]
+        zeta = -lam.real / np.abs(lam)
+        i = keep[np.argmin(zeta[keep])]
+        li = lam[i]
+        zero = [(self.describe_mode(V[:, j]), float(abs(lam[j]))) for j in range(len(lam))
+                if j not in keep]
+        out = (float(zeta[i]), float(abs(li) / (2 * math.pi)), None, zero)
+        if free is None:
+            return out
+        W = np.linalg.inv(V)                  # rows: left eigenvectors
+        w, v = W[i], V[:, i]
+        s = self.axis.system
+        grad = []
+        for k in free:
+            j = s.param_names.index(f"controller.{k}")
+            dA = dA_all[:, j].reshape(self.n, self.n, order="F")   # exact, from CasADi
+            dl = w @ dA @ v                   # w v = 1 by construction
+            # zeta = -Re(l)/|l|: d zeta = -(Re(dl) |l| - Re(l) Re(conj(l) dl)/|l|) / |l|^2
+            m = abs(li)
+            dm = (li.conjugate() * dl).real / m
+            grad.append(-(dl.real * m - li.real * dm) / m**2)
+        return out[0], out[1], np.array(grad), zero
+
+    def describe_mode(self, v):
+        k = int(np.argmax(np.abs(v)))
+        return self.names[k]
+
+
+# ---- workers ------------------------------------------------------------------------------
+_EV: Evaluator | None = None
+
+
+def _init_worker(model, objective):
+    global _EV
+    _EV = Evaluator(model, objective)
+
+
+def _work(task):
+    kind, i, gains, free, grad = task
+    if kind == "road":
+        return _EV.road_case(_EV.obj.cases[i], gains, free, grad)
+    return _EV.step_case(gains, free, grad)
+
+
+@dataclass
+class TuneResult:
+    gains_initial: dict
+    gains: dict
+    objective_initial: float
+    objective_final: float
+    iterations: int
+    history: list = field(default_factory=list)
+    cases_initial: list = field(default_factory=list)
+    cases_final: list = field(default_factory=list)
+    step_initial: dict = field(default_factory=dict)
+    step_final: dict = field(default_factory=dict)
+    margins: dict = field(default_factory=dict)
+    gradient_check: dict = field(default_factory=dict)
+    success: bool = True
+    message: str = ""
+
+
+class Tuner:
+    """Evaluates the tuning problem in parallel worker processes (one Evaluator each)."""
+
+    def __init__(self, model, objective: Objective, start: dict, workers=None, progress=None):
+        self.model, self.obj, self.start = model, objective, dict(start)
+        self.free = list(objective.free)
+        for k in self.free:
+            lo, hi = objective.bounds[k]
+            if not lo <= start[k] <= hi:
+                raise InputError(f"start gain {k} = {start[k]:g} is outside its bounds [{lo:g}, {hi:g}]")
+        self.lo = np.array([objective.bounds[k][0] for k in self.free])
+        self.hi = np.array([objective.bounds[k][1] for k in self.free])
+        self.progress = progress or (lambda msg: None)
+        n = workers or min(os.cpu_count() or 1, len(objective.cases) + 1)
+        ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
+        self.local = Evaluator(model, objective)       # linearisation and fallback
+        self.pool = ctx.Pool(n, _init_worker, (model, objective)) if n > 1 else None
+        if self.pool is None:
+            _init_worker(model, objective)
+        self._cache = {}
+        self.scale0 = None
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.close()
+            self.pool.join()
+
+    def gains(self, z) -> dict:
+        g = dict(self.start)
+        g.update(dict(zip(self.free, self.lo + np.asarray(z) * (self.hi - self.lo))))
+        return g
+
+    def z_of(self, gains) -> np.ndarray:
+        return (np.array([gains[k] for k in self.free]) - self.lo) / (self.hi - self.lo)
+
+    def _run_all(self, gains, grad):
+        tasks = [("road", i, gains, self.free, grad) for i in range(len(self.obj.cases))]
+        tasks.append(("step", 0, gains, self.free, grad))
+        try:
+            res = self.pool.map(_work, tasks) if self.pool else [_work(t) for t in tasks]
+        except NumericalError:
+            raise
+        return res[:-1], res[-1]
+
+    def evaluate(self, z, grad=True):
+        """Objective, constraints (>= 0) and their gradients in scaled variables."""
+        key = (tuple(np.round(z, 15)), grad)
+        if key in self._cache:
+            return self._cache[key]
+        gains = self.gains(z)
+        cases, step = self._run_all(gains, grad)
+        if self.scale0 is None:
+            self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30))
+        s_c, s_s = self.scale0
+        ob = self.obj
+        f = sum(c.weight * r["ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
+            + ob.step.weight * step["itae"] / s_s
+        cons = [ob.overshoot_max - step["overshoot"]]
+        zeta, fz, dzeta, zero = self.local.lin.min_damping(gains, self.free if grad else None)
+        cons.append(zeta - ob.min_damping)
+        if ob.spool_limit:
+            cons += [1.0 - r["spool"] for r in cases]
+        out = {"f": f, "c": np.array(cons), "cases": cases, "step": step, "gains": gains,
+               "zeta": zeta, "zeta_hz": fz, "zero_modes": zero}
+        if grad:
+            J = self.hi - self.lo                       # d gain / d z
+            df = sum(c.weight * r["d_ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
+                + ob.step.weight * step["d_itae"] / s_s
+            dc = [-step["d_overshoot"], dzeta]
+            if ob.spool_limit:
+                dc += [-r["d_spool"] for r in cases]
+            out["df"] = df * J
+            out["dc"] = np.array(dc) * J[None, :]
+        self._cache[key] = out
+        if grad:
+            self._cache[(key[0], False)] = out
+        return out
+
+    def gradient_check(self, z, n_dirs=2, h=1e-4, seed=0):
+        """Directional derivatives of the objective against central differences."""
+        rng = np.random.default_rng(seed)
+        base = self.evaluate(z, True)
+        errs = []
+        for _ in range(n_dirs):
+            d = rng.normal(size=len(z))
+            d /= np.linalg.norm(d)
+            zp, zm = np.clip(z + h * d, 0, 1), np.clip(z - h * d, 0, 1)
+            fp, fm = self.evaluate(zp, False)["f"], self.evaluate(zm, False)["f"]
+            fd = (fp - fm) / np.linalg.norm(zp - zm)
+            an = base["df"] @ ((zp - zm) / np.linalg.norm(zp - zm))
+            errs.append(abs(fd - an) / max(abs(fd), abs(an), 1e-300))
+        return {"max_rel_err": float(max(errs)), "directions": n_dirs, "step": h,
+                "method": "central differences of the objective along random directions"}
+
+
+def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6):
+    """SLSQP on `problem.evaluate(z, grad)` -> {'f','df','c','dc'} with c >= 0.
+    Returns (z, history, scipy result)."""
+    progress = progress or (lambda m: None)
+    hist = []
+
+    def fun(z):
+        return problem.evaluate(z)["f"]
+
+    def jac(z):
+        return problem.evaluate(z)["df"]
+
+    def cfun(z):
+        return problem.evaluate(z)["c"]
+
+    def cjac(z):
+        return problem.evaluate(z)["dc"]
+
+    last = [np.array(z0, float)]
+
+    def callback(z):
+        ev = problem.evaluate(z)
+        viol = float(np.max(np.maximum(-ev["c"], 0))) if len(ev["c"]) else 0.0
+        step = float(np.linalg.norm(z - last[0]))
+        last[0] = np.array(z)
+        hist.append({"iteration": len(hist) + 1, "objective": float(ev["f"]),
+                     "violation": viol, "step": step})
+        progress(f"iter {len(hist):3d}  objective {ev['f']:.6g}  violation {viol:.3g}  step {step:.3g}")
+
+    ev0 = problem.evaluate(np.asarray(z0, float))
+    hist.append({"iteration": 0, "objective": float(ev0["f"]),
+                 "violation": float(np.max(np.maximum(-ev0["c"], 0))) if len(ev0["c"]) else 0.0,
+                 "step": 0.0})
+    progress(f"iter   0  objective {ev0['f']:.6g}  violation {hist[0]['violation']:.3g}")
+    res = scipy.optimize.minimize(fun, np.asarray(z0, float), jac=jac, method="SLSQP",
+                                  bounds=list(zip(lo, hi)),
+                                  constraints=[{"type": "ineq", "fun": cfun, "jac": cjac}]
+                                  if len(ev0["c"]) else [],
+                                  callback=callback, options={"maxiter": max_iter, "ftol": tol})
+    return res.x, hist, res
+
+
+def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter=30,
+         progress=None, workers=None, check_gradient=True) -> TuneResult:
+    """Tune the gains; `start` defaults to the model file's (Table 2) gains."""
+    from .systems.elevation_axis import ElevationAxis
+    obj = objective if isinstance(objective, Objective) else load_objective(model, objective)
+    if free is not None:
+        check_free(free, obj.bounds, "--free")
+        obj.free = list(free)
+    base = ElevationAxis(model, road="sine")
+    g0 = {k: base.values[f"controller.{k}"] for k in GAINS}
+    g0.update(start or {})
+    if max_iter < 0:
+        raise InputError(f"--max-iter {max_iter} must be >= 0")
+    progress = progress or (lambda m: None)
+    tuner = Tuner(model, obj, g0, workers, progress)
+    try:
+        z0 = tuner.z_of(g0)
+        ev0 = tuner.evaluate(z0)
+        gc = tuner.gradient_check(z0) if check_gradient else {}
+        if gc:
+            progress(f"gradient check: max relative error {gc['max_rel_err']:.2e}")
+        z, hist, res = optimise(tuner, z0, np.zeros(len(z0)), np.ones(len(z0)), max_iter, progress)
+        ev = tuner.evaluate(z)
+        if np.any(ev["c"] < -1e-6) or ev["f"] > ev0["f"]:
+            # SLSQP may stop on an infeasible or worse point; keep the best feasible one.
+            z, ev = z0, ev0
+        gains = tuner.gains(z)
+        out = TuneResult(g0, gains, float(ev0["f"]), float(ev["f"]), len(hist) - 1, hist,
+                         [_case_row(c, r) for c, r in zip(obj.cases, ev0["cases"])],
+                         [_case_row(c, r) for c, r in zip(obj.cases, ev["cases"])],
+                         _step_row(ev0["step"]), _step_row(ev["step"]),
+                         {"min_damping": ev["zeta"], "least_damped_hz": ev["zeta_hz"],
+                          "min_damping_initial": ev0["zeta"],
+                          "zero_modes_excluded": [{"state": n, "abs_eig": a} for n, a in ev["zero_modes"]]},
+                         gc, bool(res.success), str(res.message))
+        out.step_final["t"], out.step_final["y"] = ev["step"]["t"], ev["step"]["y"]
+        out.step_initial["t"], out.step_initial["y"] = ev0["step"]["t"], ev0["step"]["y"]
+        return out
+    finally:
+        tuner.close()
+
+
+def _case_row(case, r):
+    return {"name": case.name, "speed_kmh": case.speed_kmh, "peak_mrad": r["metrics"]["peak_mrad"],
+            "rms_mrad": r["metrics"]["rms_mrad"], "spool_ratio": r["spool"], "ise": r["ise"]}
+
+
+def _step_row(s):
+    return dict(s["response"], itae=s["itae"], overshoot_ks=s["overshoot"])

@@ -1,0 +1,235 @@
+"""Valve identification experiment: reproduces the thesis's Figs. 12-14, 35 and 36
+(Sections 2.2.1, 4.1.1, Appendix 1) on the shipped SYNTHETIC record and writes
+experiments/out/valve_identification.md with the table gradient / grid / thesis.
+
+    python experiments/valve_identification.py [--data FILE] [--out DIR]
+
+The thesis's test record is not public: experiments/data/datak.mat is made by
+barrel_ocp.valvedata.make_valve_data (seed 0) from a documented three-stage "true" valve
+that is richer than the identified model and was calibrated so that the thesis protocol
+lands near the thesis's K = 21.8 1/s, T = 3.2 ms. Agreement with the thesis's numbers is
+therefore by construction of the data, not a re-measurement of the thesis's valve; what
+the experiment shows is the method (windows, start states, fit, intervals, speed) and the
+amplitude dependence the thesis describes.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # small problems; steadier timings
+
+import numpy as np  # noqa: E402
+
+from barrel_ocp import identify as idf  # noqa: E402
+from barrel_ocp import io  # noqa: E402
+from barrel_ocp import plots_identify as pl  # noqa: E402
+from barrel_ocp import valvedata as vd  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+NOTE = "SYNTHETIC record (barrel_ocp.valvedata.make_valve_data, seed 0), not the thesis's test data"
+
+
+def timed(f, repeat=1):
+    best, out = math.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def check_rms(ident, K, T, idx):
+    r, _ = ident.residuals(K, T)
+    rc = r[:, idx][ident.mask[:, idx]]
+    return math.sqrt(float(np.sum(rc * rc)) / rc.size)
+
+
+def fmt_ci(ci, scale=1.0, nd=4):
+    return f"[{ci[0] * scale:.{nd}f}, {ci[1] * scale:.{nd}f}]"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(REPO / "experiments" / "data" / "datak.mat"))
+    ap.add_argument("--out", default=str(REPO / "experiments" / "out"))
+    ap.add_argument("--repeat", type=int, default=3, help="timing repeats (minimum is reported)")
+    a = ap.parse_args(argv)
+    out = io.out_dir(a.out)
+    rec = vd.load_datak(a.data)
+    wins = vd.thesis_windows(rec)
+    fit_idx, check_idx = list(vd.THESIS_FIT_INDICES), list(vd.THESIS_CHECK_INDICES)
+
+    t0 = time.perf_counter()
+    ident = idf.Identification(wins)
+    ident._single_sim()
+    build_s = time.perf_counter() - t0
+    Ks, Ts = idf.grid_axes(idf.THESIS_GRID)
+
+    t_grad, grad = timed(lambda: ident.fit(fit_idx), a.repeat)
+    t_far, far = timed(lambda: ident.fit(fit_idx, idf.FAR_START), a.repeat)
+    grid = ident.grid(Ks, Ts, fit_idx)              # wall_s: the search only, not its CI run
+    gpw = ident.grid(Ks, Ts, fit_idx, per_window=True, with_ci=False)
+    t_grid, t_gpw = grid.wall_s, gpw.wall_s
+    ci_start = ident.start_state_ci(grad, fit_idx)
+    thesis = idf.THESIS_RESULT
+    thesis_cost = ident.cost(thesis["K"], thesis["T"], fit_idx)
+    thesis_rms = check_rms(ident, thesis["K"], thesis["T"], fit_idx)
+
+    # per amplitude (all sixteen windows: four per amplitude, two per sign)
+    groups = {}
+    for i, w in enumerate(ident.windows):
+        groups.setdefault(idf.amplitude_of(w), []).append(i)
+    amp_rows = []
+    for amp in sorted(groups):
+        g = ident.fit(groups[amp], (grad.K, grad.T))
+        amp_rows.append({"amplitude_mm": amp, "n_windows": len(groups[amp]), "K": g.K, "T": g.T,
+                         "ci95": g.ci95, "rms_mm": g.rms_mm, "iterations": g.iterations})
+
+    # the default of the CLI: auto windows, all of them fitted
+    auto = vd.auto_windows(rec)
+    ident_auto = idf.Identification(auto)
+    t_auto, fa = timed(lambda: ident_auto.fit(), 1)
+
+    # ---- figures --------------------------------------------------------------------------
+    pl.input_signal(out / "fig12_input_signal.png", rec, note=NOTE)
+    pl.lvdt_output(out / "fig13_lvdt_output.png", rec, wins, note=NOTE)
+    pl.steps(out / "fig14_step_responses.png", wins, ident.dt,
+             title="servo valve spool step responses, the sixteen Appendix 1 windows", note=NOTE)
+    pl.error_surface(out / "fig35_error_surface.png", Ks, Ts, grid.surface["cost"],
+                     {"gradient": (grad.K, grad.T), "grid": (grid.K, grid.T),
+                      "thesis": (thesis["K"], thesis["T"])},
+                     title="cost (2.2) averaged over the twelve fit windows (el = ee/12) on the "
+                     "thesis grid", note=NOTE)
+    roles = {i: "fit" for i in fit_idx}
+    roles.update({i: "check" for i in check_idx})
+    pl.fit(out / "fig36_model_vs_experiment.png", ident, grad.K, grad.T, roles,
+           title=f"gradient fit K = {grad.K:.3f} 1/s, T = {grad.T * 1e3:.3f} ms on the twelve "
+           "fit windows; the last row is the check", note=NOTE)
+    pl.amplitude(out / "amplitude.png", amp_rows, {"K": grad.K, "T": grad.T, "ci95": grad.ci95},
+                 note=NOTE)
+
+    # ---- table ----------------------------------------------------------------------------
+    def row(name, K, T, cost, fit_rms, chk, ci, wall, runs, iters):
+        ci_k = fmt_ci(ci["K"], 1, 3) if ci else "-"
+        ci_t = fmt_ci(ci["T"], 1e3, 4) if ci else "-"
+        wall_s = f"{wall:.3f}" if wall is not None else "-"
+        return (f"| {name} | {K:.4f} | {ci_k} | {T * 1e3:.4f} | {ci_t} | {cost:.6f} | "
+                f"{fit_rms * 1e3:.2f} | {chk * 1e3:.2f} | {wall_s} | {runs} | {iters} |")
+
+    lines = [
+        "# Valve identification (thesis Sections 2.2.1, 4.1.1, Appendix 1)",
+        "",
+        f"**Data: {NOTE}.** The thesis's test record is not public. The shipped "
+        "`experiments/data/datak.mat` is written by `barrel-ocp make-valve-data --seed 0` from a "
+        "three-stage \"true\" valve (first-stage lag 0.6 ms, second-stage lag 2.25 ms, "
+        "pilot-flow-limited third stage 64/60 mm/s, a small null dead band, loop gain 23.4 1/s), "
+        "with LVDT noise, drift, ADC quantisation, rig transients and disturbances outside the "
+        "Appendix 1 windows. Its parameters were calibrated so that the thesis protocol lands "
+        "near the thesis's K = 21.8 1/s, T = 3.2 ms: agreement with the thesis's numbers is by "
+        "construction, not a re-measurement of the thesis's valve.",
+        "",
+        "Protocol (thesis Appendix 1): the sixteen windows of 1000 samples after the steps at "
+        "samples 14001, 18001, ...; fit on the first twelve (+-0.25, +-0.5, +-1 mm), check on "
+        "the last four (+-2 mm). Each window is simulated by the project's hybrid integrator "
+        "from the measured state at its step instant with its actual demand (the record steps "
+        "from -I to +I). Cost (2.2) is the sum of squared errors per window, averaged over the "
+        "twelve windows as the thesis's `el = ee/12`.",
+        "",
+        "| method | K [1/s] | 95 % CI K | T [ms] | 95 % CI T [ms] | cost [mm^2] | fit RMS [um] "
+        "| check RMS [um] | wall [s] | integrator runs | iterations |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        row("gradient (LM, exact sensitivities, data-driven start)", grad.K, grad.T, grad.cost,
+            grad.rms_mm, check_rms(ident, grad.K, grad.T, check_idx), grad.ci95, t_grad,
+            grad.evaluations, grad.iterations),
+        row("gradient from K = 10, T = 0.01", far.K, far.T, far.cost, far.rms_mm,
+            check_rms(ident, far.K, far.T, check_idx), far.ci95, t_far, far.evaluations,
+            far.iterations),
+        row("grid 21:0.1:23 x 0.002:0.0002:0.004, one run per point", grid.K, grid.T, grid.cost,
+            grid.rms_mm, check_rms(ident, grid.K, grid.T, check_idx), grid.ci95, t_grid,
+            grid.evaluations, grid.iterations),
+        row("grid, one run per point and window (thesis m-file)", gpw.K, gpw.T, gpw.cost,
+            gpw.rms_mm, check_rms(ident, gpw.K, gpw.T, check_idx), None, t_gpw, gpw.evaluations,
+            gpw.iterations),
+        row("thesis result (Section 4.1.1)", thesis["K"], thesis["T"], thesis_cost, thesis_rms,
+            check_rms(ident, thesis["K"], thesis["T"], check_idx), None, None, "-", "-"),
+        "",
+        f"Wall times are after the model is built ({build_s:.2f} s: assembly of the one-valve-"
+        "per-window rig and of the one-valve rig, integrator function generation, a warm-up "
+        f"run), minimum of {a.repeat} runs for the gradient rows, on a machine shared with "
+        "other jobs. Ratios: batched grid / gradient "
+        f"{t_grid / t_grad:.1f} (from the far start {t_grid / t_far:.1f}); per-window grid / "
+        f"gradient {t_gpw / t_grad:.1f} (far start {t_gpw / t_far:.1f}). The grid is timed with "
+        "the same integrator and the same batching; it is fast because one 1 s window of this "
+        "linear two-state model costs the integrator about a millisecond, so the ratio is "
+        "roughly (231 grid points x a run without sensitivities) / (4-10 runs with two "
+        "forward sensitivities, each about 4-5 times a plain run).",
+        "",
+        f"The gradient optimum lies between the grid points: |K - K_grid| = "
+        f"{abs(grad.K - grid.K):.3f} 1/s (grid step 0.1), |T - T_grid| = "
+        f"{abs(grad.T - grid.T) * 1e3:.4f} ms (grid step 0.2 ms), and its cost is "
+        f"{'not higher' if grad.cost <= grid.cost else 'HIGHER'} than the grid's best point "
+        f"({grad.cost:.6f} vs {grid.cost:.6f} mm^2).",
+        "",
+        "Intervals: `95 % CI` is s^2 (J^T J)^-1 with the Student t quantile. With the "
+        f"start-state noise included the gradient intervals are K {fmt_ci(ci_start['K'], 1, 3)} "
+        f"1/s, T {fmt_ci(ci_start['T'], 1e3, 4)} ms. Both treat the residuals as white; here "
+        "they are not (the true valve is richer than the model: fit RMS "
+        f"{grad.rms_mm * 1e3:.1f} um against 5 um of LVDT noise, check RMS "
+        f"{check_rms(ident, grad.K, grad.T, check_idx) * 1e3:.0f} um), so the intervals say how "
+        "well these windows pin K and T down, not how well one (K, T) describes the valve: the "
+        "per-amplitude fits below differ by far more than the intervals.",
+        "",
+        "## Per amplitude (all sixteen windows, four per amplitude)",
+        "",
+        "| amplitude I [mm] | windows | K [1/s] | 95 % CI K | T [ms] | 95 % CI T [ms] | RMS [um] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in amp_rows:
+        lines.append(f"| {r['amplitude_mm']:g} | {r['n_windows']} | {r['K']:.3f} | "
+                     f"{fmt_ci(r['ci95']['K'], 1, 3)} | {r['T'] * 1e3:.3f} | "
+                     f"{fmt_ci(r['ci95']['T'], 1e3, 3)} | {r['rms_mm'] * 1e3:.1f} |")
+    lines += [
+        "",
+        "As the thesis observed (2.2.1), no single (K, T) fits every amplitude: on this record "
+        "T grows with the amplitude and the +-2 mm steps (rate limited in the true valve) want "
+        "a clearly lower K and a much larger T, which is why the thesis's protocol, fitted "
+        "without them, predicts them worst.",
+        "",
+        "## The CLI's default windows",
+        "",
+        f"`barrel-ocp identify --data experiments/data/datak.mat` (auto windows: {len(auto)} steps "
+        f"found, {len(ident_auto.windows)} usable, {len(ident_auto.skipped)} skipped for NaN "
+        f"dropouts) fits all usable steps at once: K = {fa.K:.3f} 1/s, T = {fa.T * 1e3:.3f} ms, "
+        f"RMS {fa.rms_mm * 1e3:.1f} um, {fa.iterations} iterations, {t_auto:.3f} s. The auto "
+        "windows hold eight +-2 mm steps and steps to and from zero, and the unweighted cost "
+        "(2.2) is dominated by the largest steps, so this lies outside the thesis's grid "
+        "(K 21-23, T 2-4 ms); `--windows thesis --fit-first 12` reproduces the thesis's "
+        "protocol.",
+        "",
+        "## Figures",
+        "",
+        "- `fig12_input_signal.png`: the demand as input voltage (x 10/6.5), Fig. 12",
+        "- `fig13_lvdt_output.png`: the LVDT output with the windows shaded, Fig. 13",
+        "- `fig14_step_responses.png`: the sixteen windows overlaid, Fig. 14",
+        "- `fig35_error_surface.png`: the cost on the thesis grid with the three results, Fig. 35",
+        "- `fig36_model_vs_experiment.png`: model against measurement per window, Fig. 36",
+        "- `amplitude.png`: K and T per amplitude",
+        "",
+        f"Reproduce: `python experiments/valve_identification.py` (this file), "
+        "`python experiments/benchmarks/identify.py` (timings only).",
+        "",
+    ]
+    md = out / "valve_identification.md"
+    md.write_text("\n".join(lines), encoding="utf-8")
+    print("\n".join(lines))
+    print(f"wrote {md} and the figures in {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
