@@ -72,7 +72,7 @@ def cmd_identify(args):
                           fit_first=args.fit_first, per_amplitude=args.per_amplitude,
                           method=args.method, grid=grid, start=start, model=mf,
                           per_window_grid=args.grid_per_window,
-                          surface=not args.no_plots,
+                          surface=not args.no_plots, weights=args.weights,
                           progress=lambda m: _say(f"barrel-ocp identify: {m}"))
     summary = result["summary"]
     summary["synthetic_data"] = synthetic
@@ -103,7 +103,8 @@ def cmd_identify(args):
     if args.write_model:
         ci = summary["ci95"]
         source = (f"identified by barrel-ocp identify --method {summary['method']} from "
-                  f"{args.data}{' (SYNTHETIC record)' if synthetic else ''}; 95 % CI K "
+                  f"{args.data}{' (SYNTHETIC record)' if synthetic else ''}, --weights "
+                  f"{summary['weights']}; 95 % CI K "
                   f"[{ci['K'][0]:.5g}, {ci['K'][1]:.5g}] 1/s, T [{ci['T'][0]:.5g}, "
                   f"{ci['T'][1]:.5g}] s")
         data = with_values(mf, {"valve.K": (summary["K"], "1/s"),
@@ -119,7 +120,8 @@ def cmd_identify(args):
         _say(f"K = {summary['K']:.4f} 1/s  (95 % CI {ci['K'][0]:.4f} .. {ci['K'][1]:.4f})")
         _say(f"T = {summary['T'] * 1e3:.4f} ms (95 % CI {ci['T'][0] * 1e3:.4f} .. "
              f"{ci['T'][1] * 1e3:.4f})")
-        _say(f"cost {summary['cost']:.5g} mm^2 per window, RMS {summary['rms_mm'] * 1e3:.2f} um"
+        _say(f"cost {summary['cost']:.5g} mm^2 per window ({summary['weights']} weights), "
+             f"RMS {summary['rms_mm'] * 1e3:.2f} um"
              + (f", check RMS {summary['validation_rms_mm'] * 1e3:.2f} um"
                 if summary.get("validation_rms_mm") is not None else ""))
         _say(f"wrote {out_dir}/summary.json" + ("" if args.no_plots else
@@ -167,6 +169,11 @@ def register(sub):
                    help="fit on the first N windows, check on the rest (thesis: 12)")
     p.add_argument("--per-amplitude", action="store_true",
                    help="also fit each step amplitude separately (amplitude.png)")
+    p.add_argument("--weights", choices=("amplitude", "none"), default="amplitude",
+                   help="window weights in the cost (2.2): amplitude (default): every step "
+                   "amplitude gets the same total weight, w = N / (amplitudes x windows of "
+                   "that amplitude), all 1 with equally many windows per amplitude (thesis "
+                   "4.1.1); none: the plain sum over all windows")
     p.add_argument("--method", choices=("gradient", "grid"), default="gradient",
                    help="gradient: Levenberg-Marquardt with exact sensitivities (default); "
                    "grid: the thesis's direct search")

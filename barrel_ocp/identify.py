@@ -3,7 +3,23 @@ T x3'' + x3' = K (x_d - x3) from LVDT step tests (thesis Sections 2.2.1, 4.1.1, 
 spec section 10).
 
 Cost (2.2): the sum over samples of (model - measured spool position)^2 [mm^2], per window;
-`cost` below is that sum averaged over the fitted windows, as the thesis's ``el = ee/12``.
+`cost` below is that sum averaged over the fitted windows, as the thesis's ``el = ee/12``,
+with window weights (`window_weights`, ``weights=``):
+
+  amplitude (default)  each step amplitude (`amplitude_of`) gets the same total weight: a
+                       window of amplitude a weighs w = N / (A n_a), N the fitted windows,
+                       A the amplitudes among them, n_a the windows of amplitude a, so the
+                       weights sum to N and cost = (1/A) sum_a mean_{j in a} SSE_j. The
+                       thesis (4.1.1) notes that unequal numbers of step responses per
+                       amplitude "give wrong weigh to the magnitudes" and uses two per
+                       amplitude; with equally many windows per amplitude (the Appendix 1
+                       windows) every w = 1 and the cost is exactly (2.2) / N.
+  none                 w = 1: the plain sum over all windows (the auto windows of the
+                       shipped record then weigh the +-1 and +-2 mm steps most).
+
+The same weights enter everything that uses the cost: the gradient fit (residuals scaled
+by sqrt(w)), the grid search, the error surface and the confidence intervals. `rms_mm`
+and the per-window RMS stay unweighted (they describe the fit in mm).
 Every window is simulated by the project's `HybridIntegrator` from the measured state at
 its step instant (`Window.x0_mm`, `Window.v0_mm_s`) with its actual demand signal (held
 per sample), so steps from -I to +I are modelled as recorded.
@@ -22,10 +38,15 @@ grid      the thesis's direct search (default K 21:0.1:23, T 0.002:0.0002:0.004)
           integrator run per grid point serving all windows (``per_window=True``: one run
           per grid point AND window, as the thesis's m-file does).
 
-Uncertainty: 95 % intervals from the Jacobian at the optimum, cov = s^2 (J^T J)^-1 with
-s^2 = SSE / (m - 2) and the Student t quantile for m - 2 degrees of freedom, m the number
-of residual samples (`ci95`). They assume white, independent measurement errors and exact
-start states. `Identification.start_state_ci` (`ci95_with_start_state` in the summary)
+Uncertainty: 95 % intervals from the Jacobian at the optimum, by weighted least squares:
+cov = s^2 (J^T W J)^-1 with s^2 = sum_i w_i r_i^2 / (m - 2) (the weighted residuals), W the
+diagonal of the per-sample weights (each sample carries its window's w), the Student t
+quantile for m - 2 degrees of freedom, m the number of residual samples (`ci95`); with
+all w = 1 this is s^2 (J^T J)^-1, s^2 = SSE / (m - 2). It reads the weights as inverse
+relative variances (window j's errors ~ N(0, sigma^2 / w_j)), the model under which the
+weighted fit is the maximum-likelihood estimate, and is unchanged by scaling all w (see
+`Identification._summary` for what it means when the weights are a design choice).
+The intervals assume white, independent measurement errors and exact start states. `Identification.start_state_ci` (`ci95_with_start_state` in the summary)
 adds the noise of the estimated start states; on data of the model itself with white
 noise that one holds the truth about 92 % of the time over 40 seeds, the plain one about
 80 %. With model mismatch (the real valve is richer than the model) the residuals are
@@ -50,7 +71,8 @@ from .systems import valve_rig
 __all__ = [
     "THESIS_GRID", "THESIS_RESULT", "DEFAULT_START", "FAR_START",
     "RigSimulator", "Identification", "FitResult", "GridResult",
-    "parse_grid", "grid_axes", "initial_guess", "amplitude_of", "identify", "load_windows",
+    "parse_grid", "grid_axes", "initial_guess", "amplitude_of", "window_weights", "WEIGHTS",
+    "identify", "load_windows",
 ]
 
 #: The thesis's search grid (Appendix 1): ((Kmin, Kstep, Kmax), (Tmin, Tstep, Tmax)).
@@ -61,6 +83,8 @@ THESIS_RESULT = {"K": vd.NOMINAL_K, "T": vd.NOMINAL_T}
 DEFAULT_START = "auto"
 #: The far start point the issue requires to converge.
 FAR_START = (10.0, 0.01)
+#: Window weightings (`window_weights`); the first is the default.
+WEIGHTS = ("amplitude", "none")
 
 _LOG_BOUNDS = np.log(np.array([[1e-1, 1e4], [1e-5, 1.0]]))  # rows K, T: [lo, hi]
 
@@ -152,9 +176,9 @@ class FitResult:
 
     K: float
     T: float
-    cost: float                 # SSE averaged over the fitted windows [mm^2] (thesis el)
-    sse: float                  # total sum of squared errors [mm^2]
-    rms_mm: float               # sqrt(SSE / samples) over the fitted windows
+    cost: float                 # weighted SSE averaged over the fitted windows [mm^2] (thesis el)
+    sse: float                  # weighted sum of squared errors sum_j w_j SSE_j [mm^2]
+    rms_mm: float               # sqrt(SSE / samples) over the fitted windows (unweighted)
     ci95: dict                  # {"K": [lo, hi], "T": [lo, hi]}
     std: dict                   # standard errors {"K", "T"}
     method: str
@@ -168,12 +192,15 @@ class FitResult:
     start: tuple = ()
     history: list = field(default_factory=list)   # [(K, T, cost)] per accepted iterate
     surface: dict | None = None                    # grid: {"K": [...], "T": [...], "cost": 2-D}
+    weights: str = "none"                          # the weighting ("amplitude" or "none")
+    window_weights: list = field(default_factory=list)   # w of each fitted window (in `use` order)
 
     def as_dict(self) -> dict:
         return {"K": self.K, "T": self.T, "cost": self.cost, "rms_mm": self.rms_mm,
                 "ci95": self.ci95, "method": self.method, "iterations": self.iterations,
                 "evaluations": self.evaluations, "converged": self.converged,
-                "message": self.message, "wall_s": self.wall_s, "n_windows": self.n_windows}
+                "message": self.message, "wall_s": self.wall_s, "n_windows": self.n_windows,
+                "weights": self.weights}
 
 
 GridResult = FitResult
@@ -200,15 +227,44 @@ def amplitude_of(w: vd.Window) -> float:
     return round(abs(step) / 2.0, 6)
 
 
+def window_weights(windows: Sequence[vd.Window], weights: str = "amplitude") -> np.ndarray:
+    """The weight of each window in the cost (2.2), in the order given.
+
+    'amplitude': every amplitude (`amplitude_of`) among `windows` gets the same total
+    weight, w = N / (A n_a) for a window of amplitude a (N windows, A amplitudes, n_a
+    windows of amplitude a); the weights sum to N and are all 1 when every amplitude has
+    equally many windows (the thesis's two per amplitude and sign). 'none': all 1.
+    """
+    if weights not in WEIGHTS:
+        raise InputError(f"--weights {weights!r}: {' or '.join(WEIGHTS)}")
+    windows = list(windows)
+    n = len(windows)
+    if weights == "none" or n == 0:
+        return np.ones(n)
+    amps = [amplitude_of(w) for w in windows]
+    counts: dict[float, int] = {}
+    for a in amps:
+        counts[a] = counts.get(a, 0) + 1
+    A = len(counts)
+    return np.array([n / (A * counts[a]) for a in amps])
+
+
 class Identification:
     """Residuals, Jacobians, fits and grid searches over a set of windows.
 
     Only usable windows are simulated (`self.windows`); `skipped` holds the others. Window
-    selections (`use`) are index lists into `self.windows` (default: all).
+    selections (`use`) are index lists into `self.windows` (default: all). `weights`
+    ('amplitude' or 'none', `window_weights`) weighs the windows of every selection in the
+    cost, fit, grid, surface and intervals; the weights are those of the selection (a fit
+    on one amplitude's windows weighs them all 1).
     """
 
     def __init__(self, windows: Sequence[vd.Window], model="elevation_axis", *,
-                 rtol: float = 1e-7, atol: float = 1e-9, simulator: RigSimulator | None = None):
+                 rtol: float = 1e-7, atol: float = 1e-9, simulator: RigSimulator | None = None,
+                 weights: str = WEIGHTS[0]):
+        if weights not in WEIGHTS:
+            raise InputError(f"--weights {weights!r}: {' or '.join(WEIGHTS)}")
+        self.weighting = weights
         windows = list(windows)
         self.all_windows = windows
         self.windows = [w for w in windows if w.usable]
@@ -254,8 +310,20 @@ class Identification:
             raise InputError("no window selected for the fit")
         return idx
 
-    def _sse(self, KT, idx) -> float:
-        return float(self.window_sse(*KT)[idx].sum())
+    def window_weights(self, use=None) -> np.ndarray:
+        """The weights of the selected windows in the cost, in `use` order."""
+        idx = self._use(use)
+        return window_weights([self.windows[i] for i in idx], self.weighting)
+
+    def _sample_weights(self, idx, wv) -> np.ndarray:
+        """Each residual sample's weight (its window's w), in the order of
+        ``r[:, idx][self.mask[:, idx]]``."""
+        return np.broadcast_to(wv, (self.n, idx.size))[self.mask[:, idx]]
+
+    def _sse(self, KT, idx, wv=None) -> float:
+        """Weighted SSE sum_j w_j SSE_j over the windows `idx`."""
+        sse = self.window_sse(*KT)[idx]
+        return float(sse.sum() if wv is None else sse @ wv)
 
     def window_sse(self, K, T) -> np.ndarray:
         r, _ = self.residuals(K, T)
@@ -267,24 +335,41 @@ class Identification:
         return np.sqrt(np.sum(r * r, axis=0) / self.mask.sum(axis=0))
 
     def cost(self, K, T, use=None) -> float:
-        """SSE averaged over the selected windows [mm^2] (the thesis's el = ee/12)."""
+        """Weighted SSE averaged over the selected windows [mm^2], (1/N) sum_j w_j SSE_j
+        (the thesis's el = ee/12 when all w = 1)."""
         idx = self._use(use)
-        return float(self.window_sse(K, T)[idx].sum() / idx.size)
+        return self._sse((K, T), idx, self.window_weights(idx)) / idx.size
 
     # -- statistics ------------------------------------------------------------------------
     def _summary(self, K, T, r, J, idx):
-        """Cost, RMS and the 95 % intervals from the Jacobian at (K, T)."""
+        """Cost, RMS and the 95 % intervals from the Jacobian at (K, T).
+
+        Weighted least squares: with w_i the weight of sample i (its window's), the cost is
+        sum_i w_i r_i^2 / N, the residual variance s^2 = sum_i w_i r_i^2 / (m - 2) and
+        cov = s^2 (J^T W J)^-1, W = diag(w_i). This is the textbook WLS covariance: it takes
+        window j's errors to be N(0, sigma^2 / w_j), so s^2 estimates sigma^2, and it does not
+        change when all weights are scaled. The 'amplitude' weights are a design choice (to
+        give each amplitude the same say, thesis 4.1.1), not measured variances; if the
+        errors really had equal variance in every window, the exact covariance of the
+        weighted estimate would be the sandwich (J^T W J)^-1 J^T W^2 J (J^T W J)^-1 sigma^2.
+        With all w = 1 the two coincide (s^2 (J^T J)^-1, s^2 = SSE / (m - 2)); with model
+        mismatch (correlated residuals) both are optimistic, see the module docstring.
+        `rms_mm` is the plain (unweighted) RMS over the samples.
+        """
+        wv = self.window_weights(idx)
         rr = r[:, idx][self.mask[:, idx]]
-        sse = _ss(rr)
+        wm = self._sample_weights(idx, wv)
+        sse_plain = _ss(rr)
+        sse = float(np.einsum("i,i,i->", wm, rr, rr))
         m = rr.size
-        out = {"sse": sse, "cost": sse / idx.size, "rms_mm": math.sqrt(sse / m),
-               "n_samples": m}
+        out = {"sse": sse, "cost": sse / idx.size, "rms_mm": math.sqrt(sse_plain / m),
+               "n_samples": m, "window_weights": wv.tolist()}
         ci, std = {"K": [math.nan, math.nan], "T": [math.nan, math.nan]}, {"K": math.nan, "T": math.nan}
         if J is not None and m > 2:
             Jm = J[:, idx, :][self.mask[:, idx]]            # (m, 2) in K, T units
             s2 = sse / (m - 2)
             scale = np.array([K, T])
-            Js = Jm * scale                                 # well-conditioned columns
+            Js = Jm * scale * np.sqrt(wm)[:, None]          # W^(1/2) J, well-conditioned columns
             try:
                 cov = s2 * np.linalg.inv(_gram(Js)) * np.outer(scale, scale)
                 sd = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -305,12 +390,15 @@ class Identification:
         samples up to its step instant (`valvedata`), so their noise moves the fitted K, T
         too; the plain intervals (`FitResult.ci95`) leave that out and come out about 1.6
         times too narrow on data of the model itself with white LVDT noise. Here
-        cov = s^2 (J^T J)^-1 + sum_j G_j C_j G_j^T, with G_j = -(J^T J)^-1 J_j^T Phi_j the
-        response of (K, T) to window j's start state, Phi_j = d y_j / d(x0_j, v0_j) from one
-        more integrator run (sensitivities w.r.t. the initial state of the first valve; the
-        spool model is linear in its state, so Phi is the same for every window), and
-        C_j = s^2 (X^T X)^-1 the covariance of the line fit (X = [1, t] on the n_fit
-        samples ending at the step). Returns {"K": [lo, hi], "T": [lo, hi]}.
+        cov = s^2 (J^T W J)^-1 + sum_j G_j C_j G_j^T, with G_j = -(J^T W J)^-1 w_j J_j^T Phi_j
+        the response of the weighted fit's (K, T) to window j's start state,
+        Phi_j = d y_j / d(x0_j, v0_j) from one more integrator run (sensitivities w.r.t. the
+        initial state of the first valve; the spool model is linear in its state, so Phi is
+        the same for every window), and C_j = (s^2 / w_j) (X^T X)^-1 the covariance of the
+        line fit (X = [1, t] on the n_fit samples ending at the step) under the same error
+        model as `_summary` (window j's errors of variance sigma^2 / w_j; s^2 from the
+        weighted residuals). With all w = 1 this is the unweighted formula.
+        Returns {"K": [lo, hi], "T": [lo, hi]}.
         """
         idx = self._use(use)
         K, T = res.K, res.T
@@ -322,19 +410,21 @@ class Identification:
                                            f"x0:{self.sim.system.state_names[self.sim.iv3[0]]}"])
         self.sim.runs += 1
         Phi = rr.sens[:, self.sim.ix3[0], :]                # (n, 2): mm/mm, mm/(mm/s)
+        wv = self.window_weights(idx)
+        wm = self._sample_weights(idx, wv)
         rv = r[:, idx][self.mask[:, idx]]
         m = rv.size
-        s2 = _ss(rv) / (m - 2)
+        s2 = float(np.einsum("i,i,i->", wm, rv, rv)) / (m - 2)
         Jm = J[:, idx, :][self.mask[:, idx]]
-        Ainv = np.linalg.inv(_gram(Jm))
+        Ainv = np.linalg.inv(_gram(Jm * np.sqrt(wm)[:, None]))
         tt = -self.dt * np.arange(n_fit)[::-1]
         X = np.column_stack([np.ones(n_fit), tt])
-        C = s2 * np.linalg.inv(X.T @ X)
+        C0 = s2 * np.linalg.inv(X.T @ X)
         cov = s2 * Ainv
-        for j in idx:
+        for j, wj in zip(idx, wv):
             mk = self.mask[:, j]
-            G = -Ainv @ np.einsum("ij,ik->jk", J[mk, j, :], Phi[mk])
-            cov = cov + G @ C @ G.T
+            G = -wj * (Ainv @ np.einsum("ij,ik->jk", J[mk, j, :], Phi[mk]))
+            cov = cov + G @ (C0 / wj) @ G.T
         sd = np.sqrt(np.clip(np.diag(cov), 0, None))
         q = float(stats.t.ppf(0.975, m - 2))
         return {"K": [K - q * sd[0], K + q * sd[0]], "T": [T - q * sd[1], T + q * sd[1]]}
@@ -355,7 +445,9 @@ class Identification:
         doubling while the cost keeps falling, with cheap runs without sensitivities, up to
         the trust region. Stops when the predicted decrease is below `ftol` times the cost,
         the step (relative change of K and T) below `xtol`, the relative cost decrease of
-        an accepted step below `ftol`, or the scaled gradient below `gtol`.
+        an accepted step below `ftol`, or the scaled gradient below `gtol`. The residuals
+        and their Jacobian are scaled by sqrt(w) of their window (`window_weights`), so the
+        objective is the weighted cost.
         `iterations` counts the linear solves (accepted or rejected steps), `evaluations`
         every integrator run.
         """
@@ -370,6 +462,10 @@ class Identification:
         if not (K0 > 0 and T0 > 0 and math.isfinite(K0) and math.isfinite(T0)):
             raise InputError(f"start K = {K0!r}, T = {T0!r}: both must be positive and finite")
         z = np.clip(np.log([K0, T0]), _LOG_BOUNDS[:, 0], _LOG_BOUNDS[:, 1])
+        wv = self.window_weights(idx)
+        unit = bool(np.all(wv == 1.0))
+        sw = None if unit else np.sqrt(self._sample_weights(idx, wv))   # per residual sample
+        wv_sse = None if unit else wv
 
         def evaluate(zz):
             K, T = np.exp(zz)
@@ -377,6 +473,9 @@ class Identification:
             rs, Js = r[:, idx], J[:, idx, :]
             rv = rs[self.mask[:, idx]]
             Jz = Js[self.mask[:, idx]] * np.array([K, T])    # d r / d log(K, T)
+            if sw is not None:                               # W^(1/2) r, W^(1/2) J
+                rv = rv * sw
+                Jz = Jz * sw[:, None]
             return r, J, rv, Jz
 
         try:
@@ -433,7 +532,7 @@ class Identification:
                     while np.max(np.abs(k * h)) <= max_step:
                         hk = np.clip(z + k * h, lo, hi) - z
                         try:
-                            Fk = 0.5 * self._sse(np.exp(z + hk), idx)
+                            Fk = 0.5 * self._sse(np.exp(z + hk), idx, wv_sse)
                         except NumericalError:
                             break
                         if not Fk < F_best:
@@ -469,7 +568,8 @@ class Identification:
                          ci95=summ["ci95"], std=summ["std"], method="gradient", iterations=it,
                          evaluations=self.sim.runs - runs0, converged=converged, message=message,
                          wall_s=wall, n_windows=int(idx.size), n_samples=summ["n_samples"],
-                         start=(K0, T0), history=history)
+                         start=(K0, T0), history=history, weights=self.weighting,
+                         window_weights=summ["window_weights"])
 
     # -- grid search -----------------------------------------------------------------------
     def grid(self, Ks, Ts, use=None, *, per_window: bool = False, with_ci: bool = True) -> FitResult:
@@ -477,10 +577,12 @@ class Identification:
 
         Default: one integrator run per grid point for all windows. ``per_window=True``
         runs one simulation per grid point and window (the thesis's m-file) on a one-valve
-        rig. `surface['cost'][i, j]` is the cost at (Ks[i], Ts[j]). With `with_ci`, one
-        more run with sensitivities gives the intervals at the best point (not timed).
+        rig. `surface['cost'][i, j]` is the (weighted) cost at (Ks[i], Ts[j]). With
+        `with_ci`, one more run with sensitivities gives the intervals at the best point
+        (not timed).
         """
         idx = self._use(use)
+        wv = self.window_weights(idx)
         Ks, Ts = np.asarray(Ks, float), np.asarray(Ts, float)
         if Ks.size == 0 or Ts.size == 0:
             raise InputError("empty search grid")
@@ -493,14 +595,14 @@ class Identification:
         for i, K in enumerate(Ks):
             for j, T in enumerate(Ts):
                 if single is None:
-                    C[i, j] = float(self.window_sse(K, T)[idx].sum() / idx.size)
+                    C[i, j] = float(self.window_sse(K, T)[idx] @ wv / idx.size)
                     continue
                 ee = 0.0
-                for w in idx:
+                for w, ww in zip(idx, wv):
                     y, _ = single.run(K, T, self.x0[w:w + 1], self.v0[w:w + 1],
                                       self.demand[:, w:w + 1])
                     e = np.where(self.mask[:, w], y[:, 0] - self.meas0[:, w], 0.0)
-                    ee += _ss(e)
+                    ee += ww * _ss(e)
                 C[i, j] = ee / idx.size
         evaluations = self.sim.runs + (single.runs if single else 0) - runs0
         i, j = np.unravel_index(int(np.argmin(C)), C.shape)
@@ -517,15 +619,17 @@ class Identification:
                          iterations=int(C.size), evaluations=int(evaluations), converged=not edge,
                          message=msg, wall_s=wall, n_windows=int(idx.size),
                          n_samples=summ["n_samples"],
-                         surface={"K": Ks.tolist(), "T": Ts.tolist(), "cost": C})
+                         surface={"K": Ks.tolist(), "T": Ts.tolist(), "cost": C},
+                         weights=self.weighting, window_weights=summ["window_weights"])
 
     def surface(self, Ks, Ts, use=None) -> np.ndarray:
-        """Cost on a grid (for the error-surface plot), (len(Ks), len(Ts))."""
+        """(Weighted) cost on a grid (for the error-surface plot), (len(Ks), len(Ts))."""
         idx = self._use(use)
+        wv = self.window_weights(idx)
         C = np.empty((len(Ks), len(Ts)))
         for i, K in enumerate(Ks):
             for j, T in enumerate(Ts):
-                C[i, j] = float(self.window_sse(K, T)[idx].sum() / idx.size)
+                C[i, j] = float(self.window_sse(K, T)[idx] @ wv / idx.size)
         return C
 
     def _single_sim(self) -> RigSimulator:
@@ -630,22 +734,33 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
              fit_first: int | None = None, per_amplitude: bool = False,
              method: str = "gradient", grid=THESIS_GRID, start=DEFAULT_START,
              model="elevation_axis", rtol: float = 1e-7, atol: float = 1e-9,
-             per_window_grid: bool = False, surface: bool = True, progress=None) -> dict:
+             per_window_grid: bool = False, surface: bool = True, progress=None,
+             weights: str = WEIGHTS[0]) -> dict:
     """The whole identification of the `identify` command. Returns a dict with the JSON
     summary under 'summary' and the objects the plots need ('ident', 'fit', 'grid_axes',
-    'surface', 'per_amplitude_fits', 'warnings', 'timing')."""
+    'surface', 'per_amplitude_fits', 'warnings', 'timing'). `weights`: 'amplitude'
+    (default) or 'none', see `window_weights`."""
     say = progress or (lambda _m: None)
     if method not in ("gradient", "grid"):
         raise InputError(f"--method {method!r}: gradient or grid")
+    if weights not in WEIGHTS:
+        raise InputError(f"--weights {weights!r}: {' or '.join(WEIGHTS)}")
     wins, warnings = load_windows(record, windows, window_s)
     for w in warnings:
         say(f"warning: {w}")
     fit_idx, check_idx = _split([w for w in wins if w.usable], wins, fit_first)
     Ks, Ts = grid_axes(grid)
     t0 = _time.perf_counter()
-    ident = Identification(wins, model, rtol=rtol, atol=atol)
+    ident = Identification(wins, model, rtol=rtol, atol=atol, weights=weights)
     build_s = _time.perf_counter() - t0
     say(f"model built ({len(ident.windows)} windows in one rig, {build_s:.2f} s)")
+    fit_w = ident.window_weights(fit_idx)
+    weight_of = {i: float(v) for i, v in zip(fit_idx, fit_w)}
+    amp_groups: dict[float, list] = {}
+    for i in fit_idx:
+        amp_groups.setdefault(amplitude_of(ident.windows[i]), []).append(weight_of[i])
+    say(f"weights {weights}: " + ", ".join(f"{a:g} mm x{len(ws)} (w {ws[0]:.3g})"
+                                           for a, ws in sorted(amp_groups.items())))
     t1 = _time.perf_counter()
     if method == "gradient":
         res = ident.fit(fit_idx, start)
@@ -690,10 +805,12 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
         rows.append({"start_sample": w.start_sample, "demand_mm": w.demand_mm,
                      "rms_mm": float(rms_w[i]) if i is not None else None,
                      "used": i in fit_set, "role": role, "label": w.label,
-                     "reason": w.reason})
+                     "reason": w.reason, "amplitude_mm": amplitude_of(w),
+                     "weight": weight_of.get(i, 0.0) if i is not None else 0.0})
     summary = {
         "K": res.K, "T": res.T, "cost": res.cost, "rms_mm": res.rms_mm, "ci95": res.ci95,
-        "method": res.method, "iterations": res.iterations, "windows": rows,
+        "method": res.method, "iterations": res.iterations, "weights": weights,
+        "windows": rows,
     }
     if per_amplitude:
         summary["per_amplitude"] = amp_rows

@@ -18,8 +18,9 @@ Choices (and why):
 - Linearisation is of the reduced ODE of one mode (`System.mode_model`), with exact CasADi
   Jacobians. The critical-centre valve is not differentiable at x3 = 0 (raising and
   lowering flow gains differ: Kv sqrt(p_b) against Kv sqrt(p_a)); `linearise` takes the
-  mean of the two one-sided Jacobians (states listed in `two_sided`, offset by 1e-200 of
-  their nominal value so that only the branch changes, no O(offset) term survives). For a
+  mean of the two one-sided Jacobians (states listed in `two_sided`, offset by +-5e-324,
+  the smallest double, so that only the branch changes: every O(offset) term underflows
+  to exactly 0). For a
   small sine of spool motion about null this mean is the describing function (the
   fundamental of a sine through gains k+ and k- is (k+ + k-)/2), and it is the same mean
   that defines k_s (spec 7), so G_u(0) = 0 dB by construction.
@@ -119,7 +120,7 @@ LINEAR_OVERRIDES = {"joint.T_c": 0.0, "road.amplitude": 0.0, "controller.dither_
 LINEAR_MODE = "slip+"
 #: States whose Jacobian is the mean of the one-sided ones at an operating value of 0.
 TWO_SIDED = ("valve.x3",)
-_SIDE_OFFSET = 1e-200
+_SIDE_OFFSET = math.ulp(0.0)   # 5e-324: picks the branch; every O(offset) term underflows to 0
 #: Relative size below which a fitted numerator coefficient's contribution is pruned.
 PRUNE_REL = 1e-9
 #: |lambda| [rad/s] at or below which an eigenvalue is a structural zero mode.
@@ -320,7 +321,7 @@ def linearise(axis_or_system, p, x_op, mode=None, inputs=(), outputs=(), *, t=0.
         outs = []
         for sign in (1.0, -1.0):
             xs = x.copy()
-            xs[idx] = sign * _SIDE_OFFSET * system.nominal[idx]
+            xs[idx] = sign * _SIDE_OFFSET
             outs.append([np.array(m) for m in fn(t, xs, p, u)])
         A, B, C, D, _ = [0.5 * (a + b) for a, b in zip(*outs)]
     else:
@@ -343,7 +344,6 @@ def hull_rate_input(A, B_theta, B_omega, B_alpha, C, D_theta, D_omega, D_alpha):
     Returns (A, B, C, D, x_of_z) where x = x_of_z @ [z; omega_h] maps back."""
     A = np.asarray(A, float)
     cols = lambda M: np.asarray(M, float).reshape(A.shape[0], -1)
-    rows = lambda M: np.asarray(M, float).reshape(-1, 1) if np.ndim(M) < 2 else np.asarray(M, float)
     Bt, Bw, Ba = cols(B_theta), cols(B_omega), cols(B_alpha)
     C = np.atleast_2d(np.asarray(C, float))
     Dt, Dw, Da = (np.asarray(M, float).reshape(C.shape[0], 1) for M in (D_theta, D_omega, D_alpha))
@@ -379,8 +379,8 @@ def static_pressures(v: dict, theta_r=0.0):
     """Chamber pressures (p_a, p_b) [Pa] holding the static unbalance at theta_r (barrel
     at theta = theta_r on a level hull, a_n = 0) with p_a + p_b = p_s (spec 7a), and the
     crank's (y_p, arm). Floats or casadi SX in the dict alike."""
-    cos = ca.cos if isinstance(theta_r, (ca.SX, ca.MX)) or any(
-        isinstance(v[k], (ca.SX, ca.MX)) for k in ("crank.a", "unbalance.m_b")) else math.cos
+    symbolic = any(isinstance(x, (ca.SX, ca.MX)) for x in [theta_r] + list(v.values()))
+    cos = ca.cos if symbolic else math.cos
     y_p, arm = crank_kinematics(theta_r, v["crank.a"], v["crank.r"], v["crank.alpha_10"],
                                 v["crank.y_c"])
     Tu = v["unbalance.m_b"] * v["unbalance.g"] * v["unbalance.l_g"] * cos(theta_r)
@@ -395,8 +395,11 @@ class PlantModel:
 
     x' = A x + B_u u + B_d omega_h,  y = C x + D_u u + D_d omega_h, with u the velocity
     command [rad/s] (spool demand k_s u), omega_h the hull rate [rad/s] (after
-    `hull_rate_input`) and y the barrel's absolute rate [rad/s]. `A_lock`, the plant
-    with its spool held (valve states removed), gives the locked-valve hydraulic mode.
+    `hull_rate_input`; x is then z = x_plant - B_alpha omega_h, equal to the plant's
+    state whenever omega_h = 0) and y the barrel's absolute rate [rad/s]. state_names,
+    x_op: the plant's states and operating point; values, p: its parameters; system: the
+    assembled plant (`build_plant('input')`). `locked_valve_modes` removes the valve
+    states for the locked-valve hydraulic mode.
     """
 
     A: np.ndarray
@@ -772,7 +775,7 @@ class ClosedLoop:
             xs = x0
             for i in idx:
                 e = ca.DM.zeros(len(s.state_names))
-                e[i] = sign * _SIDE_OFFSET * s.nominal[i]
+                e[i] = sign * _SIDE_OFFSET
                 xs = xs + e
             A = A + 0.5 * ca.substitute(ca.substitute(J, s.x, xs), tsym, 0.0)
         A = ca.substitute(A, s.u, ca.DM.zeros(s.u.shape)) if s.u.numel() else A
@@ -930,17 +933,14 @@ def _loop_grid(lam, f_min_hz=1e-3, f_max_hz=1e3, n=3000):
 
 def _loop(axis, cut, meas_port, overrides=None):
     s = broken_system(axis, cut)
-    cl = closed_loop(axis)
     v = dict(axis.values)
     v.update(LINEAR_OVERRIDES)
     v.update(overrides or {})
     p = s.param_vector({k: val for k, val in v.items() if k in s.var_by_name})
-    x = np.array(ca.Function("x", [s.p], [ca.vertcat(*[ca.SX(e) for e in operating_point_expr(
-        s, {n: s.var_by_name[n].sym for n in s.param_names})])])(p)).ravel()
+    x = np.array(operating_point_expr(s, dict(zip(s.param_names, p))), dtype=float)
     ins = [f"break_{c}.u" for c in cut]
     A, B, C, D = linearise(s, p, x, mode_tuple(s), ins, (f"sink_{meas_port}.in.value",))
     j = cut.index(meas_port)
-    del cl
     return s, A, B[:, [j]], C, D[:, [j]]
 
 
@@ -1232,8 +1232,8 @@ def bode_report(axis, method="linear", pole_rad_s=700.0, freqs_hz=None, progress
             else:
                 source.append("linear")
     fit = fit_plant(plant)
-    num, den, added = gff_from_fit(fit, pole_rad_s)
     gff = derived_gff_from(plant, fit, pole_rad_s)
+    num, den, added = gff["num"], gff["den"], gff["poles_added"]
     res = resonance(plant)
     lock = locked_valve_modes(plant)
     w_dense = _loop_grid(plant.poles(), 0.1, 100.0, 600)
@@ -1260,7 +1260,6 @@ def bode_report(axis, method="linear", pole_rad_s=700.0, freqs_hz=None, progress
     for lp_ in (margins["velocity_loop"], margins["position_loop"]):
         lp_["crossover_hz"] = lp_["gc_f_hz"][0] if lp_["gc_f_hz"] else float("nan")
         lp_["pm_at_crossover_deg"] = lp_["pm_deg"][0] if lp_["pm_deg"] else float("nan")
-    th_gu = lti.tf_eval(*THESIS_GU, TWO_PI * grid)
     summary = {
         "freq_hz": grid, "Gu_db": _db(H["Gu"]), "Gd_db": _db(H["Gd"]),
         "Gu_phase_deg": _deg(H["Gu"]), "Gd_phase_deg": _deg(H["Gd"]),
@@ -1310,7 +1309,6 @@ def bode_report(axis, method="linear", pole_rad_s=700.0, freqs_hz=None, progress
                           "below pole_rad_s/10")},
         "margins": margins,
     }
-    del th_gu
     data = {"plant": plant, "fit": fit, "gff": (num, den), "lpfb": lp, "sweeps": sweeps,
             "grid_hz": grid, "H": H, "table": tab, "w_dense": w_dense,
             "H_dense": {"Gu": plant.Gu(w_dense), "Gd": plant.Gd(w_dense)}, "resonance": res}

@@ -16,7 +16,10 @@ def _db(H):
 
 
 def _ph(H):
-    return np.degrees(np.unwrap(np.angle(H)))
+    """Unwrapped phase [deg], shifted by a multiple of 360 so that it starts in
+    [-270, 90) (a DC sign inversion shows as -180 on every curve)."""
+    ph = np.degrees(np.unwrap(np.angle(H)))
+    return ph - 360.0 * np.round((ph[0] + 90.0) / 360.0)
 
 
 def bode(path, summary, data):

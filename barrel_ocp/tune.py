@@ -156,7 +156,7 @@ class Evaluator:
 
         def quad_road(s):
             e = s.var_by_name["barrel.flange.phi"].sym - s.var_by_name["reference.theta.value"].sym
-            return {"ise": e**2}
+            return {"ise": (e**2, 1e-10)}      # nominal: rad^2 s of a thesis road case
 
         st = objective.step
 
@@ -164,7 +164,9 @@ class Evaluator:
             from .core import time as t
             e = s.var_by_name["barrel.flange.phi"].sym - s.var_by_name["reference.theta.value"].sym
             eps = 1e-4 * st.height_rad
-            return {"itae": ca.if_else(t > st.time_s, (t - st.time_s) * ca.sqrt(e**2 + eps**2) - (t - st.time_s) * eps, 0)}
+            tt = t - st.time_s
+            itae = ca.if_else(t > st.time_s, tt * (ca.sqrt(e**2 + eps**2) - eps), 0)
+            return {"itae": (itae, 1e-3 * st.height_rad)}
 
         kw = dict(dither=objective.dither, rtol=objective.rtol, atol=objective.atol)
         self.road = ElevationAxis(model, road="sine", quadratures=quad_road, **kw)
@@ -367,6 +369,14 @@ class Tuner:
         if key in self._cache:
             return self._cache[key]
         gains = self.gains(z)
+        zeta, fz, dzeta, zero = self.local.lin.min_damping(gains, self.free if grad else None)
+        if zeta <= 0 and not grad and self.scale0 is not None:
+            # An unstable linearised loop: no need to simulate it (it may not finish);
+            # a line search only needs to see that the point is worse.
+            out = {"f": 1e6, "c": np.full(len(self.obj.cases) * self.obj.spool_limit + 2, -1.0),
+                   "zeta": zeta}
+            self._cache[key] = out
+            return out
         cases, step = self._run_all(gains, grad)
         if self.scale0 is None:
             self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30))
@@ -374,9 +384,7 @@ class Tuner:
         ob = self.obj
         f = sum(c.weight * r["ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
             + ob.step.weight * step["itae"] / s_s
-        cons = [ob.overshoot_max - step["overshoot"]]
-        zeta, fz, dzeta, zero = self.local.lin.min_damping(gains, self.free if grad else None)
-        cons.append(zeta - ob.min_damping)
+        cons = [ob.overshoot_max - step["overshoot"], zeta - ob.min_damping]
         if ob.spool_limit:
             cons += [1.0 - r["spool"] for r in cases]
         out = {"f": f, "c": np.array(cons), "cases": cases, "step": step, "gains": gains,
@@ -419,13 +427,13 @@ def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6):
     hist = []
 
     def fun(z):
-        return problem.evaluate(z)["f"]
+        return problem.evaluate(z, False)["f"]
 
     def jac(z):
         return problem.evaluate(z)["df"]
 
     def cfun(z):
-        return problem.evaluate(z)["c"]
+        return problem.evaluate(z, False)["c"]
 
     def cjac(z):
         return problem.evaluate(z)["dc"]

@@ -23,8 +23,13 @@ from barrel_ocp.systems import valve_rig
 
 REPO = Path(__file__).resolve().parents[1]
 LEVELS = (0.5, -0.5, 1.0, -1.0, 0.25, -0.25, 2.0, -2.0)
-JSON_KEYS = {"K", "T", "cost", "rms_mm", "ci95", "method", "iterations", "windows", "wall_s"}
-WINDOW_KEYS = {"start_sample", "demand_mm", "rms_mm", "used"}
+JSON_KEYS = {"K", "T", "cost", "rms_mm", "ci95", "method", "iterations", "windows", "wall_s",
+             "weights"}
+WINDOW_KEYS = {"start_sample", "demand_mm", "rms_mm", "used", "weight"}
+SHIPPED = REPO / "experiments" / "data" / "datak.mat"
+#: A grid at the thesis's resolution (0.1 1/s, 0.2 ms) around the default fit of the
+#: shipped record, which lies outside the thesis's grid (K 21-23, T 2-4 ms).
+COVERING_GRID = "18.6:0.1:20,0.005:0.0002:0.0064"
 
 
 def model_record(K, T, levels=LEVELS, seg_s=0.6, lead_s=0.3, noise_mm=0.0, seed=0, h=1e-3):
@@ -175,6 +180,58 @@ def test_fit_first_and_per_amplitude(noisy):
         assert r["K"] == pytest.approx(K, rel=0.03) and r["T"] == pytest.approx(T, rel=0.15)
 
 
+# ------------------------------------------------------------------------------ weights
+
+
+def test_weights_are_all_one_for_the_thesis_windows():
+    rec = vd.load_datak(SHIPPED)
+    th = vd.thesis_windows(rec)
+    assert len(th) == 16 and all(w.usable for w in th)
+    for sel in (th, th[:12], th[12:]):              # all sixteen, the fit twelve, the check four
+        assert np.array_equal(idf.window_weights(sel), np.ones(len(sel)))
+        assert np.array_equal(idf.window_weights(sel, "none"), np.ones(len(sel)))
+    # the auto windows are unequal: every amplitude gets the same total weight, N / A
+    auto = [w for w in vd.auto_windows(rec) if w.usable]
+    wv = idf.window_weights(auto)
+    amps = np.array([idf.amplitude_of(w) for w in auto])
+    assert wv.sum() == pytest.approx(len(auto)) and not np.allclose(wv, 1.0)
+    for a in np.unique(amps):
+        assert wv[amps == a].sum() == pytest.approx(len(auto) / np.unique(amps).size)
+    assert np.array_equal(idf.window_weights(auto, "none"), np.ones(len(auto)))
+    with pytest.raises(idf.InputError):
+        idf.window_weights(auto, "equal")
+
+
+def test_amplitude_weights_make_the_optimum_independent_of_duplicated_windows():
+    """Small steps of one valve (K 22, T 3 ms) and large ones of another (K 17, T 6 ms), so
+    the optimum depends on how the amplitudes are weighed; duplicating every window of one
+    amplitude leaves the amplitude-weighted cost, and so K and T, unchanged, and moves the
+    unweighted fit."""
+    small = windows_of(model_record(22.0, 0.003, levels=(0.25, -0.25, 0.25, -0.25),
+                                    noise_mm=0.003, seed=5))
+    large = windows_of(model_record(17.0, 0.006, levels=(2.0, -2.0, 2.0, -2.0),
+                                    noise_mm=0.003, seed=6))
+    base = small + large
+    dup = base + [w for w in base if idf.amplitude_of(w) == 2.0]
+    assert len(dup) == len(base) + 3
+    i0 = idf.Identification(base)
+    i1 = idf.Identification(dup)
+    assert i1.window_weights()[-1] == pytest.approx(0.5 * i0.window_weights()[-1])
+    r0, r1 = i0.fit(), i1.fit()
+    assert r0.converged and r1.converged
+    assert r1.K == pytest.approx(r0.K, rel=1e-5) and r1.T == pytest.approx(r0.T, rel=1e-4)
+    assert r1.cost == pytest.approx(r0.cost, rel=1e-6)
+    assert r1.weights == "amplitude" and len(r1.window_weights) == len(dup)
+    # the same cost on a grid and in the grid search
+    Ks, Ts = [r0.K - 0.3, r0.K, r0.K + 0.3], [r0.T * 0.9, r0.T, r0.T * 1.1]
+    np.testing.assert_allclose(i1.surface(Ks, Ts), i0.surface(Ks, Ts), rtol=1e-6)
+    # unweighted, the duplicates pull the fit towards the large steps' valve
+    n0 = idf.Identification(base, simulator=i0.sim, weights="none").fit()
+    n1 = idf.Identification(dup, simulator=i1.sim, weights="none").fit()
+    assert n1.K < n0.K - 0.1 and n1.T > n0.T + 1e-4
+    assert n0.cost == pytest.approx(np.mean(i0.window_sse(n0.K, n0.T)), rel=1e-9)
+
+
 # ------------------------------------------------------------------------------ the CLI
 
 
@@ -254,7 +311,7 @@ def test_cli_data_errors_exit_2_with_one_line_and_leave_the_file(tmp_path, capsy
     (["--grid", "21:0.1"], "--grid"), (["--start", "10"], "--start"),
     (["--start=-1,0.01"], "--start"), (["--method", "ipopt"], "--method"), (["--fit-first", "0"], "--fit-first"),
     (["--fit-first", "99"], "--fit-first"), (["--window-s", "0"], "--window-s"),
-    (["--model", "/nonexistent/model.toml"], "not found"),
+    (["--model", "/nonexistent/model.toml"], "not found"), (["--weights", "equal"], "--weights"),
     (["--windows", "thesis"], "Appendix 1"),
 ])
 def test_cli_option_errors_exit_2(small_csv, tmp_path, capsys, opts, word):
@@ -336,3 +393,48 @@ def test_cli_make_valve_data(tmp_path, capsys):
     before = _digest(p)
     code, out, err = _run(["make-valve-data", "--out", str(p)], capsys)
     assert code == 2 and "--overwrite" in err and out == "" and _digest(p) == before
+
+
+# ------------------------------------------------------------------------------ shipped data
+
+
+@pytest.fixture(scope="module")
+def shipped_default(tmp_path_factory):
+    """`barrel-ocp identify --data experiments/data/datak.mat --json` (the default)."""
+    import contextlib
+    import io as _io
+    out, err = _io.StringIO(), _io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(["identify", "--data", str(SHIPPED), "--json", "--no-plots",
+                         "--out", str(tmp_path_factory.mktemp("shipped"))])
+    assert code == 0, err.getvalue()
+    return json.loads(out.getvalue())
+
+
+def test_cli_default_agrees_with_the_grid_method_on_the_shipped_data(shipped_default, tmp_path,
+                                                                     capsys):
+    """The default (auto windows, amplitude weights) against --method grid at the thesis's
+    resolution on a grid that contains the optimum (about 7 s)."""
+    s = shipped_default
+    assert s["weights"] == "amplitude" and s["method"] == "gradient"
+    used = [w for w in s["windows"] if w["used"]]
+    assert sum(w["weight"] for w in used) == pytest.approx(len(used))
+    assert all(w["weight"] == 0.0 for w in s["windows"] if not w["used"])
+    code, out, err = _run(["identify", "--data", str(SHIPPED), "--method", "grid", "--grid",
+                           COVERING_GRID, "--json", "--no-plots", "--out", str(tmp_path / "g")],
+                          capsys)
+    assert code == 0, err
+    g = json.loads(out)
+    assert g["weights"] == "amplitude" and g["converged"], g["message"]   # not on its edge
+    assert abs(s["K"] - g["K"]) <= 0.1 and abs(s["T"] - g["T"]) <= 0.0002
+    assert s["cost"] <= g["cost"] * (1 + 1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="the default fit of the shipped record (K ~ 19.3 1/s, "
+                   "T ~ 5.7 ms) lies outside the thesis's grid (K 21-23, T 2-4 ms): the +-2 mm "
+                   "steps of the rate-limited synthetic valve dominate the cost (2.2) even with "
+                   "equal weight per amplitude, so the grid's best point is its corner "
+                   "(21, 0.004)")
+def test_cli_default_lies_inside_the_thesis_grid_on_the_shipped_data(shipped_default):
+    (klo, _, khi), (tlo, _, thi) = idf.THESIS_GRID
+    assert klo <= shipped_default["K"] <= khi and tlo <= shipped_default["T"] <= thi

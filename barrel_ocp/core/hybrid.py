@@ -174,7 +174,8 @@ class HybridIntegrator:
     ----------
     system : System from `assemble`.
     dt : output grid spacing [s]; events are located between grid points.
-    quadratures : {name: SX integrand in model variables}; integrated as extra states.
+    quadratures : {name: SX integrand in model variables, or (integrand, nominal value)};
+        integrated as extra states (the nominal value scales their absolute tolerance).
     rtol, atol : CVODES tolerances; atol applies to states scaled by their nominal values.
     chunk : grid intervals per CVODES call between events.
     event_tol : bracket width at which event location stops [s].
@@ -189,13 +190,14 @@ class HybridIntegrator:
         if not dt > 0:
             raise InputError(f"dt = {dt!r} s must be positive")
         self.system, self.dt, self.chunk = system, float(dt), int(chunk)
-        self.quad_names = list(quadratures or {})
-        self.quad_exprs = [ca.SX(e) for e in (quadratures or {}).values()]
+        quads = {k: (v if isinstance(v, tuple) else (v, 1.0)) for k, v in (quadratures or {}).items()}
+        self.quad_names = list(quads)
+        self.quad_exprs = [ca.SX(e) for e, _ in quads.values()]
         self.nq = len(self.quad_names)
         self.qsym = ca.SX.sym("q", self.nq)
         self.nx = len(system.state_names)
         self.x_names = system.state_names + self.quad_names
-        self.nominal = np.concatenate([system.nominal, np.ones(self.nq)])
+        self.nominal = np.concatenate([system.nominal, [float(n) for _, n in quads.values()]])
         self.event_tol, self.max_chain = event_tol, max_chain
         self.chatter_count, self.chatter_window = chatter_count, chatter_window
         self.max_events = max_events

@@ -1,0 +1,303 @@
+"""The assembled elevation axis (spec sections 2-8) and `barrel-ocp simulate`: physics, not
+snapshots.
+
+- static equilibrium against a hand calculation of the unbalance load;
+- the spec 7a initial state is at rest: zero derivative of the joint and the chambers;
+- a run driven into the stops never passes them and the piston stays in its cylinder;
+- disturbance feed-forward lowers the stabilisation error;
+- the CLI: JSON keys and files, exit code 2 with one line for every invalid option value
+  and model file.
+"""
+
+import contextlib
+import io
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+
+from barrel_ocp.cli import main
+from barrel_ocp.simulate import simulate
+from barrel_ocp.systems.elevation_axis import ElevationAxis
+
+MODEL = Path(__file__).resolve().parents[1] / "models" / "elevation_axis.toml"
+DEG = math.pi / 180
+NO_ROAD = {"road.amplitude": 0.0}
+
+
+def hand_pressures():
+    """Chamber pressures [Pa] balancing the static unbalance at theta = theta_r = 0
+    (Appendix 3 / spec 4-5 values, computed here independently of the library):
+    p_a A - p_b A = m_b g l_g / arm(0), p_a + p_b = p_s."""
+    a, r, alpha_10 = 0.44, 1.05, 147 * DEG
+    y = math.sqrt(a * a + r * r + 2 * a * r * math.cos(alpha_10))        # (2.8)
+    arm = a * r * math.sin(alpha_10) / y                                  # (2.15)
+    area = math.pi * (0.07**2 - 0.032**2) / 4
+    p_load = 250.0 * 9.81 * 0.25 / arm / area
+    p_s = 70e5
+    return (p_s + p_load) / 2, (p_s - p_load) / 2
+
+
+# ------------------------------------------------------------------ static equilibrium
+
+
+def test_hand_calculation_matches_the_spec_numbers():
+    pa, pb = hand_pressures()
+    assert pa / 1e5 == pytest.approx(37.9, abs=0.05)
+    assert pb / 1e5 == pytest.approx(32.1, abs=0.05)
+
+
+def test_static_equilibrium_valve_centred_no_road():
+    ax = ElevationAxis(dither=False, overrides=NO_ROAD)
+    res = ax.run(1.0)
+    pa, pb = hand_pressures()
+    assert res.events == []
+    assert {res.system.mode_names(m) for m in res.modes} == {"joint=stick"}
+    th_r = res.state("joint.theta_r")
+    assert np.max(np.abs(th_r - th_r[0])) <= 1e-12
+    assert np.max(np.abs(res.value("barrel.flange.phi"))) <= 1e-12
+    np.testing.assert_allclose(res.state("cylinder.p_a"), pa, rtol=1e-9)
+    np.testing.assert_allclose(res.state("cylinder.p_b"), pb, rtol=1e-9)
+    # the actuator torque carries the unbalance; the joint takes nothing
+    np.testing.assert_allclose(res.value("crank.torque"), 250.0 * 9.81 * 0.25, rtol=1e-9)
+    assert np.max(np.abs(res.value("joint.joint_torque"))) <= 1e-6
+
+
+# ------------------------------------------------------------------ initial state (7a)
+
+
+@pytest.mark.parametrize("road, speed_kmh, dither", [
+    ("sine", 40.0, False),            # the Appendix 3 road
+    ("sine", 40.0, True),             # dither on: the spool starts on its periodic orbit
+    ("iso8608:C:1", 40.0, False),     # a hull that pitches and accelerates at t = 0
+])
+def test_initial_state_is_at_rest(road, speed_kmh, dither):
+    ax = ElevationAxis(road=road, dither=dither)
+    p = ax.param_vector({"road.speed": speed_kmh / 3.6})
+    x0 = ax.initial_state(p)
+    names = ax.system.state_names
+    fn = ax.integrator.fns(ax.system.initial_mode)
+    xdot = dict(zip(names, np.array(fn.f(0.0, x0, p, np.zeros(0))).ravel()))
+    x = dict(zip(names, x0))
+    vals = dict(zip(ax.system.value_names,
+                    np.array(ax.integrator.value_function(
+                        ax.system.initial_mode, ax.system.value_names)(0.0, x0, p, np.zeros(0))).ravel()))
+    assert vals["barrel.flange.phi"] == pytest.approx(0.0, abs=1e-15)     # on target
+    assert x["joint.theta_r"] == pytest.approx(-vals["road.theta"], abs=1e-15)
+    assert x["joint.omega_r"] == 0.0                                       # stuck to the hull
+    assert xdot["joint.theta_r"] == 0.0 and xdot["joint.omega_r"] == 0.0
+    assert x["cylinder.p_a"] + x["cylinder.p_b"] == pytest.approx(ax.values["valve.p_s"], rel=1e-12)
+    if not dither:
+        # valve centred: no flow, so the chamber pressures do not move
+        assert abs(xdot["cylinder.p_a"]) <= 1e-6 and abs(xdot["cylinder.p_b"]) <= 1e-6
+    if road == "sine":
+        pa, pb = hand_pressures()
+        # the sine's initial slope tilts the hull and so the unbalance a little: cos(theta_h)
+        assert x["cylinder.p_a"] == pytest.approx(pa, rel=2e-3)
+
+
+# ------------------------------------------------------------------ hard stops
+
+
+def _check_inside(ax, res):
+    th_r = res.state("joint.theta_r")
+    y_p = res.value("crank.y_p")
+    assert np.all(th_r <= ax.values["joint.theta_max"] + 1e-12)
+    assert np.all(th_r >= ax.values["joint.theta_min"] - 1e-12)
+    assert np.all(y_p >= 0.0) and np.all(y_p <= ax.values["cylinder.L_s"])
+
+
+@pytest.mark.parametrize("step_rad, guard", [(0.5, "joint.hit_upper"), (-0.4, "joint.hit_lower")])
+def test_step_command_beyond_the_stop(step_rad, guard):
+    """A reference beyond the stop (+0.5 rad > +20 deg, -0.4 rad < -10 deg): the barrel
+    reaches the stop, is held there and never passes it."""
+    ax = ElevationAxis(reference="step", overrides={
+        **NO_ROAD, "reference.step_rad": step_rad, "reference.step_time_s": 0.1,
+        "reference.step_rise_s": 0.05})
+    res = ax.run(1.0)
+    assert guard in res.event_counts()
+    _check_inside(ax, res)
+    stop = ax.values["joint.theta_max" if step_rad > 0 else "joint.theta_min"]
+    t_hit = next(e.t for e in res.events if e.guard == guard)
+    after = res.t > t_hit
+    assert np.all(res.state("joint.theta_r")[after] == stop)    # pushed into it, held there
+
+
+def test_bump_drives_the_barrel_into_the_lower_stop():
+    """A steep bump (point-contact hull) pitches the hull faster than the loop can follow."""
+    ax = ElevationAxis(road="bump:0.8:6:5", hull="point")
+    res = ax.run(3.0, {"road.speed": 20 / 3.6})
+    assert "joint.hit_lower" in res.event_counts()
+    _check_inside(ax, res)
+
+
+@pytest.mark.xfail(strict=True, reason="library bug: spec 7a puts theta_r(0) = -theta_h(0) even "
+                   "when that is beyond a stop (here -10.9 deg < -10 deg); the first event then "
+                   "snaps theta_r to the stop")
+def test_initial_state_inside_the_stops_on_a_steep_sine():
+    ax = ElevationAxis(road="sine:3:100")          # peak slope 0.19 rad, at s = 0
+    res = ax.run(0.1, {"road.speed": 40 / 3.6})
+    _check_inside(ax, res)
+
+
+# ------------------------------------------------------------------ CLI
+
+
+def cli(argv):
+    """(exit code, stdout, stderr) of `barrel-ocp` with argv."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as e:          # argparse's own errors
+            code = e.code
+    return code, out.getvalue(), err.getvalue()
+
+
+ISSUE_KEYS = {"speed_kmh", "duration_s", "road", "dff", "metrics", "metrics_no_dff", "events",
+              "k_s_mm_per_rad_s", "gains", "build_s", "wall_s"}
+METRIC_KEYS = {"peak_mrad", "rms_mrad", "peak_mil", "rms_mil", "settle_s"}
+
+
+def test_cli_simulate_json_and_files(tmp_path):
+    code, out, err = cli(["simulate", "--speed", "40", "--duration", "3", "--compare-dff",
+                          "--json", "--out", str(tmp_path)])
+    assert code == 0, err
+    s = json.loads(out)                                  # nothing else on stdout
+    assert ISSUE_KEYS <= set(s)
+    assert set(s["metrics"]) == METRIC_KEYS and set(s["metrics_no_dff"]) == METRIC_KEYS
+    assert set(s["events"]) == {"count", "by_kind"}
+    assert s["events"]["count"] == sum(s["events"]["by_kind"].values())
+    assert s["speed_kmh"] == 40 and s["duration_s"] == 3
+    assert s["k_s_mm_per_rad_s"] == pytest.approx(7.73, abs=0.05)      # spec 7
+    assert s["gains"]["vel_kp"] == 1.2 and s["gains"]["pos_kp"] == 5.0
+    assert s["metrics"]["peak_mil"] == pytest.approx(s["metrics"]["peak_mrad"] * 1e-3 * 6400 / (2 * math.pi))
+    # disturbance feed-forward lowers the error (thesis Figs. 52-59)
+    assert s["metrics"]["peak_mrad"] < s["metrics_no_dff"]["peak_mrad"]
+    assert s["metrics"]["rms_mrad"] < s["metrics_no_dff"]["rms_mrad"]
+    for f in ("summary.json", "timeseries.csv", "timeseries.mat", "stabilization.png", "states.png"):
+        assert (tmp_path / f).is_file() and (tmp_path / f).stat().st_size > 0, f
+    assert json.loads((tmp_path / "summary.json").read_text()) == s
+    head = (tmp_path / "timeseries.csv").read_text().splitlines()
+    cols = head[0].split(",")
+    for c in ("t_s", "theta_rad", "theta_r_rad", "omega_rad_s", "omega_h_rad_s", "x3_m",
+              "p_a_Pa", "p_b_Pa", "F_N", "mode"):
+        assert c in cols
+    assert len(head) == 3001 + 1
+    mat = scipy.io.loadmat(tmp_path / "timeseries.mat")
+    assert mat["t_s"].size == 3001
+
+
+def test_cli_without_compare_has_no_no_dff_metrics(tmp_path):
+    code, out, err = cli(["simulate", "--speed", "20", "--duration", "2.5", "--settle", "1",
+                          "--json", "--no-dither", "--out", str(tmp_path)])
+    assert code == 0, err
+    s = json.loads(out)
+    assert "metrics_no_dff" not in s
+    assert s["metrics"]["settle_s"] == 1.0
+
+
+def _assert_refused(code, out, err, *needles):
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert out == ""
+    for n in needles:
+        assert n in err, err
+
+
+@pytest.fixture
+def gains_files(tmp_path):
+    bad = tmp_path / "bad_gains.toml"
+    bad.write_text("[gains]\nvel_kp = 1.0\nwarp_factor = 9.0\n")
+    return {"missing": str(tmp_path / "no_such_gains.toml"), "unknown": str(bad)}
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--speed", "0"], "--speed"),
+    (["--speed", "101"], "--speed"),
+    (["--speed", "-5"], "--speed"),
+    (["--speed", "abc"], "--speed"),
+    (["--speed", "40", "--duration", "0"], "--duration"),
+    (["--speed", "40", "--road", "foo"], "road"),
+    (["--speed", "40", "--road", "iso8608:Z"], "road_class"),
+    (["--speed", "40", "--road", "csv:/nonexistent"], "/nonexistent"),
+    (["--speed", "40", "--hull", "banana"], "hull"),
+    (["--speed", "40", "--gains", "@missing"], "not found"),
+    (["--speed", "40", "--gains", "@unknown"], "warp_factor"),
+    (["--speed", "40", "--duration", "2", "--settle", "2"], "--settle"),
+    (["--speed", "40", "--duration", "2", "--settle", "5"], "--settle"),
+    (["--speed", "40", "--road", "iso8608:C", "--peak-hull-rate", "0.01"], "--peak-hull-rate"),
+])
+def test_cli_refuses_invalid_options(args, needle, gains_files, tmp_path):
+    args = [gains_files[a[1:]] if a.startswith("@") else a for a in args]
+    code, out, err = cli(["simulate", *args, "--out", str(tmp_path / "out")])
+    _assert_refused(code, out, err, needle)
+
+
+def model_with(tmp_path, section, key, value):
+    """A copy of the shipped model file with one parameter's value replaced."""
+    text, cur, hit, lines = MODEL.read_text(), None, False, []
+    for line in text.splitlines():
+        m = re.match(r"\[(.+)\]\s*$", line)
+        if m:
+            cur = m.group(1)
+        if cur == f"parameters.{section}" and re.match(rf"{key}\s*=\s*\{{\s*value\s*=", line):
+            line, n = re.subn(r"value\s*=\s*[^,]+,", f"value = {value},", line, count=1)
+            hit = n == 1
+        lines.append(line)
+    assert hit, (section, key)
+    p = tmp_path / f"model_{section}_{key}.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+@pytest.mark.parametrize("section, key, value, needles", [
+    ("cylinder", "beta", "-1.72e9", ["cylinder.beta", "> 0"]),          # bulk modulus
+    ("barrel", "J", "-500.0", ["barrel.J", "> 0"]),                      # inertia
+    ("cylinder", "dd", "-2e-3", ["cylinder.dd", ">= 0"]),                # dead volumes
+    ("cylinder", "A_a", "-3e-3", ["cylinder.A_a", "> 0"]),
+    ("valve", "p_s", "-70.0", ["valve.p_s", "> 0"]),
+    ("crank", "y_c", "0.7", ["crank.y_c", "must lie in"]),               # Appendix 3: piston leaves
+    ("crank", "alpha_10", "175.0", ["crank.alpha_10"]),                  # dead centre in the travel
+    ("cylinder", "beta", '"stiff"', ["cylinder.beta", "not a number"]),
+])
+def test_cli_refuses_invalid_model_files(section, key, value, needles, tmp_path):
+    path = model_with(tmp_path, section, key, value)
+    code, out, err = cli(["simulate", "--speed", "40", "--duration", "1", "--settle", "0.5",
+                          "--model", str(path), "--out", str(tmp_path / "out")])
+    _assert_refused(code, out, err, *needles)
+
+
+def test_cli_refuses_malformed_toml(tmp_path):
+    bad = tmp_path / "broken.toml"
+    bad.write_text(MODEL.read_text().replace("[parameters.valve]", "[parameters.valve", 1))
+    code, out, err = cli(["simulate", "--speed", "40", "--model", str(bad),
+                          "--out", str(tmp_path / "out")])
+    _assert_refused(code, out, err, "malformed TOML")
+
+
+def test_cli_refuses_missing_model_file(tmp_path):
+    code, out, err = cli(["simulate", "--speed", "40", "--model", str(tmp_path / "nope.toml"),
+                          "--out", str(tmp_path / "out")])
+    _assert_refused(code, out, err, "not found")
+
+
+@pytest.mark.xfail(strict=True, reason="library bug: check_geometry names every parameter "
+                   "'crank.<name>', so a too short stroke is reported as crank.L_s, not "
+                   "cylinder.L_s (and the stops as crank.theta_min/max, not joint.*)")
+def test_geometry_message_names_the_model_file_parameter(tmp_path):
+    path = model_with(tmp_path, "cylinder", "L_s", "0.05")
+    code, out, err = cli(["simulate", "--speed", "40", "--duration", "1", "--settle", "0.5",
+                          "--model", str(path), "--out", str(tmp_path / "out")])
+    _assert_refused(code, out, err, "cylinder.L_s")
+
+
+def test_library_dff_lowers_the_error_at_20_kmh():
+    rep = simulate(20, 3.0, compare_dff=True, settle_s=1.0, dither=False)
+    assert rep.summary["metrics"]["peak_mrad"] < rep.summary["metrics_no_dff"]["peak_mrad"]

@@ -1,0 +1,279 @@
+"""Linear analysis (issue 5): exact linearisation of the open-loop plant and the closed
+loop, fits of the orders of (3.2)-(3.3), the derived feed-forward, margins, the LPFB
+study, simulated sine tests and the `bode` CLI. The assertions are physics (hand
+formulas, cancellations, signs), not snapshots of the numbers."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from barrel_ocp import cli, linear, lti
+from barrel_ocp.errors import InputError
+from barrel_ocp.systems.elevation_axis import ElevationAxis
+
+TWO_PI = 2 * math.pi
+
+
+@pytest.fixture(scope="module")
+def axis():
+    return ElevationAxis()
+
+
+@pytest.fixture(scope="module")
+def plant(axis):
+    return linear.open_loop_plant(axis)
+
+
+def _run(args, capsys):
+    try:
+        code = cli.main(args)
+    except SystemExit as e:                           # argparse's own usage errors
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# ------------------------------------------------------------------ plant linearisation
+
+
+def test_locked_valve_resonance_is_the_hand_formula(plant):
+    """Spool held at 0: the flows are only the linearised orifice terms, which vanish at
+    x3 = 0, so the barrel sits on the oil columns' spring k_rot = beta (A_a^2/V_a +
+    A_b^2/V_b) arm^2; the crank's geometric stiffness F d(arm)/d(theta_r) is the only
+    other (tiny) spring and the viscous b the only damping."""
+    v = plant.values
+    i_pa = plant.state_names.index("cylinder.p_a")
+    assert plant.A[i_pa, i_pa] == 0.0                  # no flow-pressure coefficient at null
+    lock = linear.locked_valve_modes(plant)
+    assert lock["freq_hz"] == pytest.approx(lock["hand_freq_hz"], rel=1e-4)
+    assert lock["freq_hz"] == pytest.approx(lock["hand_exact_freq_hz"], rel=1e-9)
+    k = lock["k_rot"] - lock["k_geom"]
+    assert lock["damping"] == pytest.approx(v["joint.b"] / (2 * math.sqrt(k * v["barrel.J"])),
+                                            rel=1e-6)
+    assert 20 < lock["freq_hz"] < 35                   # spec 4: about 28 Hz at theta_r = 0
+
+
+def test_operating_point_is_an_equilibrium_and_gu_dc_is_unity(plant):
+    """The mean of the raising and lowering one-sided spool gains is the k_s definition
+    (spec 7), so G_u(0) = 1 (0 dB) up to the viscous and geometric terms; the hull's
+    motion is passed through at DC by the locked oil column: G_d(0) = 1."""
+    w = np.array([1e-3])
+    assert abs(plant.Gu(w)[0]) == pytest.approx(1.0, abs=1e-3)
+    assert abs(plant.Gd(w)[0]) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_plant_matches_the_closed_loop_plant_block(axis, plant):
+    """The plant-only composition and the assembled axis are the same equations: the
+    rows of the joint and cylinder states agree (the valve rows differ: the controller
+    drives the spool in the closed loop)."""
+    cl = linear.closed_loop(axis)
+    A_cl = cl.A()
+    rows = ["joint.theta_r", "joint.omega_r", "cylinder.p_a", "cylinder.p_b"]
+    cols = rows + ["valve.x3", "valve.v3"]
+    ip = lambda names: [plant.state_names.index(n) for n in names]
+    ic = lambda names: [cl.state_names.index(n) for n in names]
+    a = plant.A[np.ix_(ip(rows), ip(cols))]
+    b = A_cl[np.ix_(ic(rows), ic(cols))]
+    assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    others = [n for n in cl.state_names if n not in cols]
+    assert np.all(A_cl[np.ix_(ic(rows), ic(others))] == 0)
+
+
+def test_linearise_refuses_unknown_names(plant):
+    s = plant.system
+    with pytest.raises(InputError, match="unknown input"):
+        linear.linearise(s, plant.p, plant.x_op, None, ("hull.nope",), ())
+    with pytest.raises(InputError, match="unknown output"):
+        linear.linearise(s, plant.p, plant.x_op, None, (), ("nope.w",))
+
+
+def test_gd_peak_is_the_hydraulic_resonance(plant):
+    res = linear.resonance(plant)
+    lock = linear.locked_valve_modes(plant)
+    assert res["freq_hz"] == pytest.approx(lock["freq_hz"], rel=1e-6)
+    # an almost undamped pair: the peak is about 1/(2 zeta) above the static gain
+    assert res["db"] == pytest.approx(20 * math.log10(1 / (2 * res["damping"])), abs=1.0)
+
+
+# ------------------------------------------------------------------ fits and G_ff
+
+
+class _TF:
+    """A 'plant' given by transfer functions (what fit_plant reads)."""
+
+    def __init__(self, gu, gd):
+        self.gu, self.gd = gu, gd
+
+    def Gu(self, w):
+        return lti.tf_eval(*self.gu, w)
+
+    def Gd(self, w):
+        return lti.tf_eval(*self.gd, w)
+
+
+def test_fit_pipeline_reproduces_known_rational_functions_and_3_5():
+    """Samples of the thesis's own (3.2)-(3.3) go through the project's pipeline
+    (fit_plant, gff_from_fit): the fits return them exactly and G_ff is (3.5)."""
+    fit = linear.fit_plant(_TF(linear.THESIS_GU, linear.THESIS_GD))
+    den = np.array(linear.THESIS_DEN4) / linear.THESIS_DEN4[-1]
+    assert_allclose(fit["Gu"]["den"], den, rtol=1e-7)
+    assert_allclose(fit["Gu"]["num"], np.array(linear.THESIS_GU[0]) / 36100.0, rtol=1e-7)
+    assert_allclose(fit["Gd"]["num"], np.array(linear.THESIS_GD[0]) / 36100.0, rtol=1e-7)
+    assert fit["Gu"]["err_max"] < 1e-9 and fit["Gd"]["err_max"] < 1e-9
+    num, den_ff, added = linear.gff_from_fit(fit, 700.0)
+    tn, td = linear.THESIS_GFF
+    assert added == 2
+    assert_allclose(num, -np.array(tn) / td[-1], rtol=2e-3)      # (3.5) is rounded to 4 digits
+    assert_allclose(den_ff, np.array(td) / td[-1], rtol=2e-3)
+
+
+def test_model_fits_are_exact(plant):
+    fit = linear.fit_plant(plant)
+    assert fit["Gu"]["err_max"] < 1e-8 and fit["Gd"]["err_max"] < 1e-8
+    # G_d shares the denominator, whose roots are the valve's two real poles and the
+    # hydraulic pair
+    f = np.sort(np.abs(fit["Gu"]["poles"])) / TWO_PI
+    lock = linear.locked_valve_modes(plant)
+    assert f[-2] == pytest.approx(lock["freq_hz"], rel=1e-6) or f[-3] == pytest.approx(
+        lock["freq_hz"], rel=1e-6)
+    K, T = plant.values["valve.K"], plant.values["valve.T"]
+    valve = np.sort(np.abs(np.roots([T, 1.0, K])))
+    assert_allclose(np.sort(np.abs(fit["Gu"]["poles"]))[[0, 3]], valve, rtol=1e-6)
+
+
+def test_derived_gff_cancels_the_disturbance_below_the_added_poles(axis, plant):
+    g = linear.derived_gff(axis, 700.0)
+    num, den = g["num"], g["den"]
+    assert len(num) == 4 and len(den) == 4 and den[-1] == 1.0
+    p = g["params"]
+    d3, d2, d1, d0 = (p[f"controller.gff_d{i}"] for i in (3, 2, 1, 0))
+    assert d3 > 0 and d0 > 0 and d2 * d1 > d3 * d0           # realisable, stable (Hurwitz)
+    assert all(r.real < 0 for r in np.roots(den))
+    assert g["check_rel_err_max"] < 1e-9                     # exactly -G_d/G_u before the poles
+    w = TWO_PI * np.array([0.1, 0.5, 1.0, 3.0, 10.0])
+    resid = np.abs(lti.tf_eval(num, den, w) * plant.Gu(w) + plant.Gd(w)) / np.abs(plant.Gd(w))
+    # what is left is the roll-off of the k added poles: |1 - (1 + jw/700)^-k| ~ k w/700
+    k = g["poles_added"]
+    assert np.all(resid < 1.05 * np.abs(1 - (1 + 1j * w / 700) ** -k))
+    assert resid[0] < 3e-3                                   # 0.1 Hz: 3 w/700 = 2.7e-3
+    # controller convention: it subtracts k_dff P omega_hull with P = -G_ff (DC gain +1)
+    assert p["controller.gff_n0"] / d0 == pytest.approx(1.0, rel=1e-3)
+
+
+def test_simulate_with_derived_dff_builds_and_runs():
+    ax = ElevationAxis(dff="derived")
+    g = linear.derived_gff(ax, 700.0)
+    for k, v in g["params"].items():
+        assert ax.values[k] == pytest.approx(v, rel=1e-12)
+    res = ax.run(0.5, {"road.speed": 40 / 3.6})
+    e = res.value("barrel.flange.phi")
+    assert np.all(np.isfinite(e)) and np.max(np.abs(e)) < 1e-3
+
+
+# ------------------------------------------------------------------ closed loop
+
+
+def test_closed_loop_damping_with_table2_gains(axis):
+    """Table 2 gains, Coulomb friction off: every non-structural mode is stable and the
+    least damped one is the hydraulic mode near its open-loop frequency, damped only a
+    little by the velocity loop (spec: about 0.016). The two structural zero modes are
+    named and excluded."""
+    m = linear.closed_loop(axis).modal()
+    lock = linear.locked_valve_modes(linear.open_loop_plant(axis))
+    assert 0.002 < m["min_damping"] < 0.05
+    assert m["least_damped_mode"] == "hydraulic/barrel"
+    assert m["least_damped_hz"] == pytest.approx(lock["freq_hz"], rel=0.15)
+    assert m["unstable"] == 0
+    names = " | ".join(z["name"] for z in m["zero_modes"])
+    assert len(m["zero_modes"]) == 2
+    assert "mean chamber pressure" in names and "I_pos" in names
+    fast = linear.closed_loop_damping_of(axis)
+    assert fast["min_damping"] == pytest.approx(m["min_damping"], rel=1e-9)
+
+
+def test_closed_loop_operating_point_is_the_axis_initial_state(axis):
+    cl = linear.closed_loop(axis)
+    p = cl.p_of()
+    x_cl = np.array(cl.x_fn(p)).ravel()
+    x_ax = axis.initial_state(axis.param_vector(linear.LINEAR_OVERRIDES))
+    assert_allclose(x_cl, x_ax, rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(np.array(cl.f_fn(p)).ravel() / cl.nominal)) < 1e-9
+
+
+def test_damping_gradient_matches_finite_differences(axis):
+    names = ["controller.vel_kp", "controller.vel_ki", "controller.pos_kp"]
+    r = linear.closed_loop_damping_of(axis, wrt=names)
+    for n in names:
+        h = 1e-5 * max(1.0, abs(axis.values[n]))
+        zp = linear.closed_loop_damping_of(axis, {n: axis.values[n] + h})["min_damping"]
+        zm = linear.closed_loop_damping_of(axis, {n: axis.values[n] - h})["min_damping"]
+        assert r["grad"][n] == pytest.approx((zp - zm) / (2 * h), rel=1e-4, abs=1e-9)
+
+
+def test_velocity_loop_gain_margin_is_where_the_loop_goes_unstable(axis):
+    m = linear.loop_margins_of(axis, "velocity")
+    g = 10 ** (m["gm_min_db"] / 20)
+    ov = lambda k: {"controller.vel_kp": 1.2 * k, "controller.vel_ki": 5.0 * k}
+    assert linear.closed_loop_damping_of(axis, ov(0.97 * g))["min_damping"] > 0
+    assert linear.closed_loop_damping_of(axis, ov(1.03 * g))["min_damping"] < 0
+
+
+def test_thesis_pressure_feedback_removes_damping(axis):
+    """Spec 3: with this valve's lag at the resonance, the thesis's k_pf = 1e-10 m/Pa
+    makes the plant's hydraulic mode unstable for all three taus; reversed in sign it
+    adds damping."""
+    st = linear.lpfb_study(axis, k_pf=[-1e-10, 0.0, 1e-10])
+    for lab in st["taus"]:
+        neg, off, pos = st["plant_damping"][lab]
+        assert pos < 0 < off < neg
+        assert st["thesis"][lab]["plant_damping"] < 0
+        assert st["closed_damping"][lab][2] < st["closed_damping"][lab][1]
+    assert st["thesis"]["Section 4.1"]["closed_unstable"]
+    assert st["thesis"]["Appendix 3"]["closed_unstable"]
+
+
+# ------------------------------------------------------------------ sweeps
+
+
+@pytest.mark.parametrize("which", ["Gu", "Gd"])
+def test_linear_and_sweep_agree_below_15_hz(plant, which):
+    for f in (1.0, 6.0, 13.0):
+        r = linear.sweep_point(plant, f, which, cycles=3)
+        H = (plant.Gu if which == "Gu" else plant.Gd)(np.array([TWO_PI * f]))[0]
+        assert r["db"] == pytest.approx(20 * math.log10(abs(H)), abs=0.5)
+        dph = (r["phase_deg"] - math.degrees(np.angle(H)) + 180) % 360 - 180
+        assert abs(dph) < 5.0
+
+
+# ------------------------------------------------------------------ CLI
+
+
+def test_bode_cli_json_keys_and_outputs(tmp_path, capsys):
+    out = tmp_path / "bode"
+    code, stdout, _ = _run(["bode", "--json", "--out", str(out)], capsys)
+    assert code == 0
+    d = json.loads(stdout)
+    assert tuple(d) == linear.BODE_KEYS
+    assert set(d["table1"]) >= {"freq_hz", "Gu_db", "Gd_db"}
+    assert set(d["Gd_peak"]) >= {"freq_hz", "db"}
+    assert set(d["fit"]["Gu"]) >= {"num", "den"} and set(d["fit"]["Gd"]) >= {"num", "den"}
+    assert set(d["G_ff"]) >= {"num", "den"}
+    assert {"min_damping", "least_damped_hz", "velocity_loop", "position_loop"} <= set(d["margins"])
+    assert len(d["table1"]["freq_hz"]) == len(linear.TABLE1_FREQ_HZ)
+    assert d["Gd_peak"]["freq_hz"] == pytest.approx(d["Gd_peak"]["locked_valve"]["freq_hz"], rel=1e-6)
+    for f in ("summary.json", "bode.png", "gff.png", "lpfb.png"):
+        assert (out / f).is_file()
+    assert json.loads((out / "summary.json").read_text()) == d
+
+
+@pytest.mark.parametrize("opts", [["--method", "nope"], ["--pole", "0"], ["--pole", "nan"],
+                                  ["--freqs", "1,x"], ["--freqs", "-2"],
+                                  ["--model", "/no/such/model.toml"]])
+def test_bode_cli_bad_options_exit_2(tmp_path, capsys, opts):
+    code, stdout, err = _run(["bode", "--json", "--out", str(tmp_path / "o")] + opts, capsys)
+    assert code == 2
+    assert stdout == ""
+    assert len(err.strip().splitlines()) == 1

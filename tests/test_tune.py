@@ -1,0 +1,169 @@
+"""Tuning: the optimiser finds a known optimum, gradients through the hybrid model agree
+with finite differences, gains files round-trip, bad problems are refused."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from barrel_ocp.cli import main
+from barrel_ocp.core import Fragment, HybridIntegrator, assemble
+from barrel_ocp.params import load_model, write_toml
+from barrel_ocp.simulate import read_gains, simulate
+from barrel_ocp.tune import Evaluator, ks_max, load_objective, optimise
+
+
+class _LQPlant:
+    """x' = -k x from x(0) = 1 with cost J = int (x^2 + rho u^2), u = -k x: in closed form
+    J = (1 + rho k^2) / (2 k) (1 - exp(-2 k T)), minimal at k = 1/sqrt(rho) for large T."""
+
+    def __init__(self, rho=0.25, T=10.0, lo=0.1, hi=10.0):
+        f = Fragment("plant")
+        x = f.state("x", start=1.0)
+        k = f.parameter("k", default=1.0, bounds=(0, 100))
+        self.rho, self.lo, self.hi = rho, lo, hi
+        f.equation(f.der(x) + k * x)
+        self.sys = assemble(f)
+        self.T = T
+        self.sim = HybridIntegrator(self.sys, 1e-2, rtol=1e-10, atol=1e-12,
+                                    quadratures={"J": x**2 + rho * (k * x) ** 2})
+
+    def evaluate(self, z, grad=True):
+        k = self.lo + z[0] * (self.hi - self.lo)
+        r = self.sim.run(self.T, params={"k": k}, sens=["k"] if grad else None)
+        out = {"f": r.quad("J"), "c": np.zeros(0)}
+        if grad:
+            out["df"] = r.quad_sens("J") * (self.hi - self.lo)
+            out["dc"] = np.zeros((0, 1))
+        return out
+
+
+def test_lq_plant_closed_form_and_optimum():
+    pl = _LQPlant()
+    k = 3.0
+    J = (1 + pl.rho * k**2) / (2 * k) * (1 - math.exp(-2 * k * pl.T))
+    z = np.array([(k - pl.lo) / (pl.hi - pl.lo)])
+    assert pl.evaluate(z)["f"] == pytest.approx(J, rel=1e-7)
+    zopt, hist, res = optimise(pl, np.array([0.05]), [0.0], [1.0], max_iter=50, tol=1e-12)
+    k_opt = pl.lo + zopt[0] * (pl.hi - pl.lo)
+    assert k_opt == pytest.approx(1 / math.sqrt(pl.rho), rel=1e-3)
+    assert hist[-1]["objective"] < hist[0]["objective"]
+
+
+def test_ks_max_bounds_the_maximum():
+    v = np.array([0.1, 0.5, 0.49, -1.0])
+    m, g = ks_max(v, np.eye(4), 100.0)
+    assert 0.5 <= m <= 0.5 + math.log(4) / 100
+    assert g.sum() == pytest.approx(1.0) and g.argmax() == 1
+
+
+@pytest.fixture(scope="module")
+def short_problem():
+    obj = load_objective()
+    obj.cases = obj.cases[1:2]
+    obj.cases[0].duration_s = 5.0          # holds a breakaway and the reversal's stick-slip
+    obj.step.duration_s = 0.6
+    obj.rtol, obj.atol = 1e-9, 1e-11
+    return obj, Evaluator("elevation_axis", obj)
+
+
+GAINS0 = {"pos_kp": 5.0, "pos_ki": 0.0, "vel_kp": 1.2, "vel_ki": 5.0, "vel_kd": 0.0,
+          "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0}
+
+
+def test_objective_gradient_through_events_against_central_differences(short_problem):
+    obj, ev = short_problem
+    free = ["vel_kp", "vel_ki", "k_dff"]
+    r = ev.road_case(obj.cases[0], GAINS0, free, grad=True)
+    assert r["events"] >= 3                       # breakaway, stick, breakaway ...
+    for i, k in enumerate(free):
+        # The error's ISE is ~1e-10 rad^2 s and the stick-slip reversal near 4.5 s has
+        # short slips whose times are sensitive: a step of 1e-3 keeps the differences
+        # clear of the event-location noise.
+        h = 1e-3 * max(1.0, abs(GAINS0[k]))
+        gp, gm = dict(GAINS0), dict(GAINS0)
+        gp[k] += h
+        gm[k] -= h
+        rp = ev.road_case(obj.cases[0], gp, free, grad=False)
+        rm = ev.road_case(obj.cases[0], gm, free, grad=False)
+        assert rp["events"] == rm["events"] == r["events"]
+        fd = (rp["ise"] - rm["ise"]) / (2 * h)
+        assert r["d_ise"][i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * abs(r["ise"]))
+
+
+def test_step_gradient_against_central_differences(short_problem):
+    obj, ev = short_problem
+    free = ["pos_kp", "vel_kp"]
+    r = ev.step_case(GAINS0, free, grad=True)
+    for i, k in enumerate(free):
+        h = 1e-4 * GAINS0[k]
+        gp, gm = dict(GAINS0), dict(GAINS0)
+        gp[k] += h
+        gm[k] -= h
+        fd = (ev.step_case(gp, free, False)["itae"] - ev.step_case(gm, free, False)["itae"]) / (2 * h)
+        assert r["d_itae"][i] == pytest.approx(fd, rel=1e-3)
+
+
+def test_damping_gradient_against_finite_differences(short_problem):
+    _, ev = short_problem
+    free = ["vel_kp", "vel_kd", "k_pf"]
+    base = dict(GAINS0, vel_kd=0.0005)
+    z0, _, g, _ = ev.lin.min_damping(base, free)
+    assert 0 < z0 < 0.05                  # the lightly damped hydraulic mode (spec 8)
+    for i, k in enumerate(free):
+        h = 1e-6 if k != "k_pf" else 1e-14
+        gp, gm = dict(base), dict(base)
+        gp[k] += h
+        gm[k] -= h
+        fd = (ev.lin.min_damping(gp)[0] - ev.lin.min_damping(gm)[0]) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-9)
+
+
+def test_gains_file_round_trips_through_simulate(tmp_path):
+    gains = dict(GAINS0, vel_kp=1.5, vel_ki=7.0, k_pf=-1e-10)
+    path = tmp_path / "gains.toml"
+    write_toml(path, {"meta": {"source": "test"}, "gains": gains})
+    assert read_gains(path) == {f"controller.{k}": v for k, v in gains.items()}
+    rep = simulate(40.0, 1.0, gains=path, settle_s=0.5)
+    assert rep.summary["gains"] == gains
+
+
+def _objective_file(tmp_path, text):
+    base = load_model("elevation_axis").path
+    src = Path(base).read_text()
+    p = tmp_path / "obj.toml"
+    p.write_text(src.split("[tune]")[0] + text)
+    return str(p)
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("", "no [tune] table"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [1.0, 0.5]\n[[tune.cases]]\nspeed_kmh = 20\n", "lo < hi"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nbogus = [0, 1]\n[[tune.cases]]\nspeed_kmh = 20\n", "unknown gain"),
+    ("[tune]\nfree = ['vel_ki']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 20\n", "no bounds"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n", "no road cases"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 'fast'\n", "not a finite number"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [2, 3]\n[[tune.cases]]\nspeed_kmh = 20\n", "outside its bounds"),
+    ("[tune\n", "malformed TOML"),
+])
+def test_bad_objective_files_exit_2(tmp_path, capsys, text, needle):
+    f = _objective_file(tmp_path, text)
+    before = Path(f).read_text()
+    rc = main(["tune", "--objective", f, "--out", str(tmp_path / "o"), "--json"])
+    err = capsys.readouterr()
+    assert rc == 2
+    assert err.out == ""
+    assert needle in err.err and len(err.err.strip().splitlines()) == 1
+    assert Path(f).read_text() == before
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--free", "nope"], "unknown gain"),
+    (["--max-iter", "-1"], "--max-iter"),
+    (["--from", "/nonexistent/gains.toml"], "not found"),
+    (["--workers", "0"], "--workers"),
+])
+def test_bad_options_exit_2(tmp_path, capsys, args, needle):
+    rc = main(["tune", *args, "--out", str(tmp_path / "o"), "--json"])
+    err = capsys.readouterr()
+    assert rc == 2 and err.out == "" and needle in err.err
