@@ -1325,3 +1325,52 @@ def derived_gff_from(plant, fit, pole_rad_s):
     return {"params": gff_controller_params(num, den), "num": num, "den": den,
             "pole_rad_s": float(pole_rad_s), "poles_added": added, "fit": fit,
             "check_rel_err_max": chk}
+
+
+# ------------------------------------------------------------------------ hull rate -> error
+
+_HULLDRIVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def hull_driven_system(axis):
+    """The closed-loop axis with the road replaced by a `HullDrive('input')` (hull angle,
+    rate, acceleration and a_n as inputs), re-wired from the tree elevation_axis.build
+    assembles. Cached per axis."""
+    from .systems.elevation_axis import build
+    s = _HULLDRIVEN.get(axis)
+    if s is not None:
+        return s
+    top = build(None, getattr(axis, "hull", None), getattr(axis, "reference", "zero")).top
+    road = top.children["road"]
+    drive = HullDrive("hull", "input")
+    for conn_i, conn in enumerate(list(top.connections)):
+        new = []
+        for q in conn:
+            if q.fragment is road:
+                new.append(drive.ports[q.name])
+            else:
+                new.append(q)
+        top.connections[conn_i] = tuple(new)
+    del top.children["road"]
+    road.parent = None
+    top.add(drive)
+    s = assemble(top)
+    _HULLDRIVEN[axis] = s
+    return s
+
+
+def closed_loop_disturbance(axis, overrides=None, outputs=("barrel.flange.phi", "barrel.flange.w")):
+    """The linearised closed loop from the hull rate omega_h [rad/s] to `outputs` (default
+    the barrel's absolute angle [rad] and rate [rad/s]) at the operating point of
+    `ClosedLoop` (theta_h = 0, a_n = 0). Returns (A, B, C, D) (theta_h appended as a state
+    when it enters)."""
+    s = hull_driven_system(axis)
+    v = dict(axis.values)
+    v.update(LINEAR_OVERRIDES)
+    v.update(overrides or {})
+    p = s.param_vector({k: val for k, val in v.items() if k in s.var_by_name})
+    x = np.array(operating_point_expr(s, dict(zip(s.param_names, p))), dtype=float)
+    ins = ("hull.theta", "hull.omega", "hull.alpha")
+    A, B, C, D = linearise(s, p, x, mode_tuple(s), ins, tuple(outputs))
+    A2, B2, C2, D2, _ = hull_rate_input(A, B[:, 0], B[:, 1], B[:, 2], C, D[:, 0], D[:, 1], D[:, 2])
+    return A2, B2, C2, D2

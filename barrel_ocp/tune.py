@@ -18,6 +18,7 @@ parallel worker processes.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing as mp
 import os
@@ -36,6 +37,7 @@ from .params import load_model
 from .simulate import GAINS
 
 GAIN_UNITS = GAINS
+TIGHT_RTOL, TIGHT_ATOL = 1e-9, 1e-11      # the finite-difference check's tolerances
 
 
 @dataclass
@@ -258,7 +260,8 @@ class ClosedLoop:
         A, dA_all = (np.array(m) for m in self.A(p))
         lam, V = np.linalg.eig(A)
         keep = np.nonzero(np.abs(lam) > zero_tol)[0]
-        zeta = -lam.real / np.abs(lam)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            zeta = -lam.real / np.abs(lam)
         i = keep[np.argmin(zeta[keep])]
         li = lam[i]
         zero = [(self.describe_mode(V[:, j]), float(abs(lam[j]))) for j in range(len(lam))
@@ -286,19 +289,24 @@ class ClosedLoop:
 
 
 # ---- workers ------------------------------------------------------------------------------
-_EV: Evaluator | None = None
+_EV: dict = {}
 
 
 def _init_worker(model, objective):
-    global _EV
-    _EV = Evaluator(model, objective)
+    _EV.clear()
+    _EV["model"], _EV["obj"] = model, objective
+    _EV[False] = Evaluator(model, objective)
 
 
 def _work(task):
-    kind, i, gains, free, grad = task
+    kind, i, gains, free, grad, tight = task
+    if tight not in _EV:        # tight tolerances for the finite-difference check
+        obj = dataclasses.replace(_EV["obj"], rtol=TIGHT_RTOL, atol=TIGHT_ATOL)
+        _EV[tight] = Evaluator(_EV["model"], obj)
+    ev = _EV[tight]
     if kind == "road":
-        return _EV.road_case(_EV.obj.cases[i], gains, free, grad)
-    return _EV.step_case(gains, free, grad)
+        return ev.road_case(ev.obj.cases[i], gains, free, grad)
+    return ev.step_case(gains, free, grad)
 
 
 @dataclass
@@ -354,9 +362,9 @@ class Tuner:
     def z_of(self, gains) -> np.ndarray:
         return (np.array([gains[k] for k in self.free]) - self.lo) / (self.hi - self.lo)
 
-    def _run_all(self, gains, grad):
-        tasks = [("road", i, gains, self.free, grad) for i in range(len(self.obj.cases))]
-        tasks.append(("step", 0, gains, self.free, grad))
+    def _run_all(self, gains, grad, tight=False):
+        tasks = [("road", i, gains, self.free, grad, tight) for i in range(len(self.obj.cases))]
+        tasks.append(("step", 0, gains, self.free, grad, tight))
         try:
             res = self.pool.map(_work, tasks) if self.pool else [_work(t) for t in tasks]
         except NumericalError:
@@ -403,8 +411,18 @@ class Tuner:
             self._cache[(key[0], False)] = out
         return out
 
-    def gradient_check(self, z, n_dirs=2, h=1e-4, seed=0):
-        """Directional derivatives of the objective against central differences."""
+    def objective_only(self, z, tight=False) -> float:
+        """The objective without gradients (normalised by the start point's values)."""
+        cases, step = self._run_all(self.gains(z), False, tight)
+        s_c, s_s = self.scale0
+        ob = self.obj
+        return sum(c.weight * r["ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
+            + ob.step.weight * step["itae"] / s_s
+
+    def gradient_check(self, z, n_dirs=2, h=1e-3, seed=0):
+        """Directional derivatives of the objective (from the sensitivities at the
+        tuning tolerances) against central differences of the objective computed at
+        tight tolerances (rtol 1e-9), so the differences are not integration noise."""
         rng = np.random.default_rng(seed)
         base = self.evaluate(z, True)
         errs = []
@@ -412,12 +430,13 @@ class Tuner:
             d = rng.normal(size=len(z))
             d /= np.linalg.norm(d)
             zp, zm = np.clip(z + h * d, 0, 1), np.clip(z - h * d, 0, 1)
-            fp, fm = self.evaluate(zp, False)["f"], self.evaluate(zm, False)["f"]
-            fd = (fp - fm) / np.linalg.norm(zp - zm)
-            an = base["df"] @ ((zp - zm) / np.linalg.norm(zp - zm))
+            u = (zp - zm) / np.linalg.norm(zp - zm)
+            fd = (self.objective_only(zp, True) - self.objective_only(zm, True)) / np.linalg.norm(zp - zm)
+            an = base["df"] @ u
             errs.append(abs(fd - an) / max(abs(fd), abs(an), 1e-300))
         return {"max_rel_err": float(max(errs)), "directions": n_dirs, "step": h,
-                "method": "central differences of the objective along random directions"}
+                "method": "objective along random directions: sensitivities vs central "
+                          f"differences at rtol {TIGHT_RTOL:g}"}
 
 
 def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6):

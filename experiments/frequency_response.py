@@ -8,7 +8,8 @@ issue 5).
     python experiments/frequency_response.py --quick    # without the ISO 8608 runs
 
 Writes experiments/out/frequency_response.md, frequency_response.json and the figures
-fr_bode.png (with the simulated sine tests), fr_gff.png, fr_lpfb.png, fr_ff_residual.png.
+fr_bode.png (with the simulated sine tests), fr_gff.png, fr_lpfb.png, fr_ff_residual.png,
+fr_disturbance.png.
 No parameter is changed to match the thesis: the model file's values are used as they are.
 """
 from __future__ import annotations
@@ -99,6 +100,35 @@ def ff_residual_figure(path, plant, gff_num, gff_den, wn, zeta):
     save(fig, path)
 
 
+def disturbance_figure(path, curves):
+    """|theta / omega_h| of the linearised closed loop for each feed-forward setting."""
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for lab, (f, H) in curves.items():
+        ax.semilogx(f, 20 * np.log10(np.abs(H)), label=lab)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("|theta / omega_h| [dB re 1 rad per rad/s]")
+    ax.set_title("Closed loop (Table 2 gains): barrel angle per hull rate", fontsize=10)
+    ax.grid(True, which="both", lw=0.4)
+    ax.legend(fontsize=8)
+    save(fig, path)
+
+
+def linear_prediction(res, ss, settle_s):
+    """RMS of the barrel angle that the linearised closed loop `ss` = (A, B, C, D) (hull
+    rate in) predicts for the hull rate of a simulated run: a first-order-hold discrete
+    simulation from rest on the run's own grid (the run starts in equilibrium with the
+    barrel on target, so its error is the response to the hull rate), after settle_s."""
+    import scipy.signal
+    t = res.t
+    wh = res.value("road.omega")
+    dt = t[1] - t[0]
+    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete(ss, dt, method="foh")
+    _, y, _ = scipy.signal.dlsim((Ad, Bd, Cd, Dd, dt), wh)
+    e = np.asarray(y).ravel()
+    sel = t >= settle_s
+    return float(np.sqrt(np.mean(e[sel] ** 2)))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the ISO 8608 road runs")
@@ -125,6 +155,21 @@ def main(argv=None):
     ff_residual_figure(OUT / "fr_ff_residual.png", plant, summary["G_ff"]["num"],
                        summary["G_ff"]["den"], v["gyro_hull.wn"], v["gyro_hull.zeta"])
 
+    # ---- closed-loop disturbance rejection with each feed-forward
+    dff_over = {"thesis": {}, "derived": linear.gff_controller_params(summary["G_ff"]["num"],
+                                                                     summary["G_ff"]["den"]),
+                "none": {"controller.k_dff": 0.0}}
+    fd = np.logspace(-1, 2, 600)
+    dist = {}
+    for lab, ov in dff_over.items():
+        A_, B_, C_, D_ = linear.closed_loop_disturbance(axis, ov, outputs=("barrel.flange.phi",))
+        dist[lab] = (A_, B_, C_, D_)
+    disturbance_figure(OUT / "fr_disturbance.png",
+                       {f"G_ff {lab}": (fd, lti.freqresp_ss(*dist[lab], TWO_PI * fd)[0, 0])
+                        for lab in dist})
+    dist_db = {lab: 20 * np.log10(np.abs(lti.freqresp_ss(*dist[lab], TWO_PI * np.array(
+        [1.0, 5.0, 10.0, 20.0, 25.0]))[0, 0])) for lab in dist}
+
     # ---- road runs with each feed-forward
     cases = [("sine (App. 3)", 20, {}), ("sine (App. 3)", 40, {}),
              ("sine, peak hull rate 0.016 rad/s", 20, {"peak_hull_rate": 0.016}),
@@ -141,7 +186,9 @@ def main(argv=None):
             rep = simulate(speed, dur, dff=dff, **kw)
             m = rep.summary["metrics"]
             row[dff] = {"peak_mrad": m["peak_mrad"], "rms_mrad": m["rms_mrad"],
-                        "rms_mil": m["rms_mil"], "wall_s": time.perf_counter() - t0}
+                        "rms_mil": m["rms_mil"], "wall_s": time.perf_counter() - t0,
+                        "linear_rms_mrad": 1e3 * linear_prediction(rep.result, dist[dff],
+                                                                   m["settle_s"])}
             log(f"  {label} {speed} km/h dff={dff}: RMS {m['rms_mrad']:.4g} mrad "
                 f"({time.perf_counter() - t0:.1f} s)")
         runs.append(row)
@@ -260,20 +307,50 @@ def main(argv=None):
       "(open loop, `fr_ff_residual.png`). Putting the gyro into the design "
       "(-G_d/(G_u G_gyro)) would need a fifth-order G_ff, beyond the controller's "
       "third-order realisation.\n")
-    w("Road runs (Table 2 gains, dither on, 20 s unless stated; error after 2 s) [mrad]:\n")
-    w("| road | km/h | thesis G_ff RMS (peak) | derived G_ff RMS (peak) | none RMS (peak) |")
+    w("Closed loop with the Table 2 gains, barrel angle per hull rate |theta/omega_h| [dB] "
+      "(`fr_disturbance.png`):\n")
+    w("| G_ff | 1 Hz | 5 Hz | 10 Hz | 20 Hz | 25 Hz |")
+    w("|---|---:|---:|---:|---:|---:|")
+    for lab, d in dist_db.items():
+        w(f"| {lab} | " + " | ".join(f"{x:.1f}" for x in d) + " |")
+    w("")
+    w("Road runs (Table 2 gains, dither on, 20 s unless stated; error after 2 s) [mrad]; "
+      "in brackets the peak, and the RMS the linearised closed loop (friction off) predicts "
+      "from the run's own hull rate:\n")
+    w("| road | km/h | thesis G_ff RMS (peak; linear) | derived G_ff | none |")
     w("|---|---:|---:|---:|---:|")
     for r in runs:
-        cell = lambda d: f"{r[d]['rms_mrad']:.4g} ({r[d]['peak_mrad']:.4g})"
+        cell = lambda d: (f"{r[d]['rms_mrad']:.4g} ({r[d]['peak_mrad']:.4g}; "
+                          f"{r[d]['linear_rms_mrad']:.3g})")
         w(f"| {r['road']} | {r['speed_kmh']} | {cell('thesis')} | {cell('derived')} | {cell('none')} |")
     w("")
-    w("On the Appendix 3 road both feed-forwards remove most of the error (the derived one "
-      "a little more in RMS); what remains is set by Coulomb friction at the road's "
-      "reversals, where the linear design has nothing to say." + ("" if args.quick else
-      " On the rough road the gyro's lag, the valve's nonlinearity and friction decide how "
-      "much of the hull's motion any -G_d/G_u can cancel; the derived G_ff is the exact "
-      "ratio for the linear plant, not an optimum for such runs (the tune issue can treat "
-      "its coefficients as parameters).") + "\n")
+    sine_rows = [r for r in runs if not r["road"].startswith("ISO")]
+    agree = max(abs(r["none"]["rms_mrad"] / r["none"]["linear_rms_mrad"] - 1) for r in sine_rows)
+    w(f"Without feed-forward the linearised closed loop reproduces the simulated RMS on the "
+      f"sine roads within {100 * agree:.1f} %: that error is the linear response to the hull "
+      "rate. Both feed-forwards cancel most of it (the derived one more, at low frequency: "
+      f"{dist_db['derived'][0] - dist_db['thesis'][0]:.0f} dB below the thesis's (3.5) at 1 Hz), "
+      "and what the simulation leaves is mostly nonlinear, Coulomb friction at the road's "
+      "reversals and the dither, about which the linear design has nothing to say.")
+    iso = [r for r in runs if r["road"].startswith("ISO")]
+    if iso:
+        r = iso[0]
+        w(f" On the ISO 8608 class C road ({r['speed_kmh']} km/h) the RMS is "
+          f"{r['thesis']['rms_mrad']:.3g} mrad with (3.5), {r['derived']['rms_mrad']:.3g} with the "
+          f"derived G_ff and {r['none']['rms_mrad']:.3g} without (linearised: "
+          f"{r['thesis']['linear_rms_mrad']:.3g}, {r['derived']['linear_rms_mrad']:.3g}, "
+          f"{r['none']['linear_rms_mrad']:.3g}). The hull rate of a random road has most of its "
+          "content at 10-30 Hz (the slope spectrum of an n^-2 road is flat in spatial "
+          "frequency, so the rate rises with frequency up to the rigid hull's averaging), and "
+          f"there the derived G_ff is worse than none ({dist_db['derived'][3]:.1f} against "
+          f"{dist_db['none'][3]:.1f} dB at 20 Hz, {dist_db['derived'][4]:.1f} against "
+          f"{dist_db['none'][4]:.1f} dB at 25 Hz): the hull gyro's lag and the poles at "
+          f"-{gff['pole_rad_s']:g} rad/s turn its exact cancellation into an error that the "
+          "lightly damped closed-loop hydraulic mode amplifies. The derived G_ff is the exact "
+          "-G_d/G_u of the linear plant as the thesis defines it, not an optimum for such "
+          "roads; the tune issue can treat its coefficients (and the gyro) as part of the "
+          "design.")
+    w("")
     w("## Loops with the Table 2 gains\n")
     vl, pl = m["velocity_loop"], m["position_loop"]
     w(f"- Velocity loop (cut at the barrel gyro's reading, position loop open): crossover "
@@ -332,7 +409,8 @@ def main(argv=None):
       f"T = {v['valve.T']:g} s, is overdamped (real poles at 3.75 Hz and 46 Hz) and rolls G_u "
       "off from 3.75 Hz. The thesis's identified valve and its Table 1 are not the same "
       "valve. No parameter was changed to bring the two closer.\n")
-    w("Figures: `fr_bode.png`, `fr_gff.png`, `fr_lpfb.png`, `fr_ff_residual.png`.")
+    w("Figures: `fr_bode.png`, `fr_gff.png`, `fr_lpfb.png`, `fr_ff_residual.png`, "
+      "`fr_disturbance.png`.")
     (OUT / "frequency_response.md").write_text("\n".join(L) + "\n", encoding="utf-8")
     io.write_json(OUT / "frequency_response.json", {
         "bode": summary, "sweep": linear.json_ready(sw), "road_runs": runs,

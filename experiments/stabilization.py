@@ -87,6 +87,9 @@ def cases(duration, iso, chunk_iso):
                  road=f"iso8608:{c}:{ISO_SEED}", hull="rigid:4.6", duration=duration,
                  chunk=chunk_iso)
             for c in ("B", "C", "D") for v in (20, 40)] if iso else []
+    if iso:      # friction off on the mildest rough road: is friction what limits the DFF?
+        isos.append(dict(isos[0], group="iso_diag", label="ISO 8608 class B, T_c = 0",
+                         overrides={"joint.T_c": 0.0}))
     return thesis, diag, isos
 
 
@@ -240,9 +243,20 @@ def markdown(thesis, diag, isos, duration, wall):
         gain = [r["metrics_no_dff"]["rms_mil"] / r["metrics"]["rms_mil"] for r in isos]
         L += ["", f"Disturbance feed-forward lowers the RMS error {min(gain):.1f} to "
               f"{max(gain):.1f} times on these roads, against {min(dff_gain):.0f} to "
-              f"{max(dff_gain):.0f} times (peak) on the smooth sines: the friction transients "
-              "of the many stick/slip events (the events column), which no feed-forward of "
-              "the hull rate anticipates, are now a large part of the error."]
+              f"{max(dff_gain):.0f} times (peak) on the smooth sines, although the barrel "
+              "now sticks and breaks away hundreds of times (the events column)."]
+        if diag.get("iso"):
+            d = diag["iso"][0]
+            r = next(x for x in isos if x["cls"] == d["cls"] and x["speed"] == d["speed"])
+            L += ["", f"Diagnostic (explanation only): class {d['cls']} at {d['speed']} km/h "
+                  f"without Coulomb friction gives RMS {d['metrics']['rms_mil']:.3g} mil with DFF "
+                  f"and {d['metrics_no_dff']['rms_mil']:.3g} mil without (against "
+                  f"{r['metrics']['rms_mil']:.3g} and {r['metrics_no_dff']['rms_mil']:.3g} mil "
+                  "with it). So friction is not what limits the feed-forward on rough roads: "
+                  "the hull now moves at several Hz, where the thesis's G_ff (3.5), fitted to "
+                  "the thesis's plant, no longer inverts this one (spec section 8: this valve "
+                  "model rolls G_u off from about 3.75 Hz, where the thesis's fitted (3.3) has "
+                  "a 7.96 Hz pole pair), and the loop's own rejection falls with frequency."]
     L += ["", "Figures: `stabilization_thesis_roads.png`"
           + (", `stabilization_iso.png`." if isos else "."), ""]
     return "\n".join(L)
@@ -266,6 +280,8 @@ def main(argv=None):
     res = run_all(todo, a.jobs)
     isos, thesis, rest = res[:len(iso_c)], res[len(iso_c):len(iso_c) + 4], res[len(iso_c) + 4:]
     diag = {tag: [r for r in rest if r["diag"] == tag] for tag in DIAGNOSTICS}
+    diag["iso"] = [r for r in isos if r["group"] == "iso_diag"]
+    isos = [r for r in isos if r["group"] == "iso"]
     wall = time.perf_counter() - t0
     fig_runs(out / "stabilization_thesis_roads.png", thesis,
              "Stabilisation error on the thesis's roads (Appendix 3 sine; sine at the quoted peak hull rate)")

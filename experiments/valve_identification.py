@@ -90,10 +90,27 @@ def main(argv=None):
         amp_rows.append({"amplitude_mm": amp, "n_windows": len(groups[amp]), "K": g.K, "T": g.T,
                          "ci95": g.ci95, "rms_mm": g.rms_mm, "iterations": g.iterations})
 
-    # the default of the CLI: auto windows, all of them fitted
+    # all sixteen windows together (four per amplitude: the weights are all 1)
+    all16 = ident.fit()
+    big_rms = amp_rows[-1]["rms_mm"]                             # the largest amplitude
+    small_rms = float(np.mean([r["rms_mm"] for r in amp_rows[:-1]]))
+
+    # the default of the CLI: auto windows, all of them fitted, amplitude weights
     auto = vd.auto_windows(rec)
-    ident_auto = idf.Identification(auto)
+    ident_auto = idf.Identification(auto)                       # weights="amplitude"
     t_auto, fa = timed(lambda: ident_auto.fit(), 1)
+    ident_none = idf.Identification(auto, simulator=ident_auto.sim, weights="none")
+    fn = ident_none.fit()
+    ga = ident_auto.grid(Ks, Ts, with_ci=False)                 # the thesis grid
+    # a grid of the thesis's resolution on the thesis's lattice around the default's optimum
+    k0, t0_ = round(fa.K, 1), round(fa.T / 2e-4) * 2e-4
+    cover = ((round(k0 - 0.7, 1), 0.1, round(k0 + 0.7, 1)),
+             (round(t0_ - 8e-4, 4), 2e-4, round(t0_ + 8e-4, 4)))
+    gc = ident_auto.grid(*idf.grid_axes(cover), with_ci=False)
+    auto_w = ident_auto.window_weights()
+    auto_groups = {}
+    for w, wt in zip(ident_auto.windows, auto_w):
+        auto_groups.setdefault(idf.amplitude_of(w), []).append(float(wt))
 
     # ---- figures --------------------------------------------------------------------------
     pl.input_signal(out / "fig12_input_signal.png", rec, note=NOTE)
@@ -138,7 +155,11 @@ def main(argv=None):
         "the last four (+-2 mm). Each window is simulated by the project's hybrid integrator "
         "from the measured state at its step instant with its actual demand (the record steps "
         "from -I to +I). Cost (2.2) is the sum of squared errors per window, averaged over the "
-        "twelve windows as the thesis's `el = ee/12`.",
+        "twelve windows as the thesis's `el = ee/12`. With four windows per amplitude (two per "
+        "sign, as the thesis chose them so that no amplitude is over-weighted) the default "
+        "`--weights amplitude` weights are all "
+        f"{'1' if np.all(ident.window_weights(fit_idx) == 1) else 'NOT 1'}, so this is exactly "
+        "the thesis's cost.",
         "",
         "| method | K [1/s] | 95 % CI K | T [ms] | 95 % CI T [ms] | cost [mm^2] | fit RMS [um] "
         "| check RMS [um] | wall [s] | integrator runs | iterations |",
@@ -202,14 +223,49 @@ def main(argv=None):
         "",
         "## The CLI's default windows",
         "",
-        f"`barrel-ocp identify --data experiments/data/datak.mat` (auto windows: {len(auto)} steps "
-        f"found, {len(ident_auto.windows)} usable, {len(ident_auto.skipped)} skipped for NaN "
-        f"dropouts) fits all usable steps at once: K = {fa.K:.3f} 1/s, T = {fa.T * 1e3:.3f} ms, "
-        f"RMS {fa.rms_mm * 1e3:.1f} um, {fa.iterations} iterations, {t_auto:.3f} s. The auto "
-        "windows hold eight +-2 mm steps and steps to and from zero, and the unweighted cost "
-        "(2.2) is dominated by the largest steps, so this lies outside the thesis's grid "
-        "(K 21-23, T 2-4 ms); `--windows thesis --fit-first 12` reproduces the thesis's "
-        "protocol.",
+        f"`barrel-ocp identify --data experiments/data/datak.mat` uses auto windows: "
+        f"{len(auto)} steps found, {len(ident_auto.windows)} usable, {len(ident_auto.skipped)} "
+        "skipped for NaN dropouts, all fitted. Their amplitudes (half the demand jump, as "
+        "Fig. 14 groups the steps; the steps to and from zero and the first steps of a new "
+        "amplitude fall between the nominal ones) are unequally represented, which the thesis "
+        "(4.1.1) says \"gives wrong weigh to the magnitudes\". `--weights amplitude` (the "
+        "default) gives every amplitude the same total weight, w = N / (A n_a):",
+        "",
+        "| amplitude [mm] | windows | weight of each |",
+        "|---|---|---|",
+    ]
+    for amp in sorted(auto_groups):
+        lines.append(f"| {amp:g} | {len(auto_groups[amp])} | {auto_groups[amp][0]:.3f} |")
+    lines += [
+        "",
+        "| weights | method | K [1/s] | T [ms] | cost [mm^2] | RMS [um] | iterations | wall [s] |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| amplitude (default) | gradient | {fa.K:.3f} | {fa.T * 1e3:.3f} | {fa.cost:.4f} | "
+        f"{fa.rms_mm * 1e3:.1f} | {fa.iterations} | {t_auto:.3f} |",
+        f"| none | gradient | {fn.K:.3f} | {fn.T * 1e3:.3f} | {fn.cost:.4f} | "
+        f"{fn.rms_mm * 1e3:.1f} | {fn.iterations} | {fn.wall_s:.3f} |",
+        f"| amplitude | grid, thesis grid | {ga.K:.1f} | {ga.T * 1e3:.1f} | {ga.cost:.4f} | "
+        f"{ga.rms_mm * 1e3:.1f} | {ga.iterations} | {ga.wall_s:.3f} |",
+        f"| amplitude | grid {cover[0][0]:g}:0.1:{cover[0][2]:g} x {cover[1][0] * 1e3:g}:0.2:"
+        f"{cover[1][2] * 1e3:g} ms | {gc.K:.1f} | {gc.T * 1e3:.1f} | {gc.cost:.4f} | "
+        f"{gc.rms_mm * 1e3:.1f} | {gc.iterations} | {gc.wall_s:.3f} |",
+        "",
+        f"On the thesis grid the search ends on its edge (K = {ga.K:.1f} 1/s, T = "
+        f"{ga.T * 1e3:.1f} ms{'' if ga.converged else ', flagged'}): the default's "
+        "optimum lies outside it (K 21-23 1/s, T 2-4 ms). On a grid of the same resolution that "
+        f"contains it, grid and gradient agree to |dK| = {abs(gc.K - fa.K):.3f} 1/s, "
+        f"|dT| = {abs(gc.T - fa.T) * 1e3:.3f} ms (steps 0.1 1/s, 0.2 ms).",
+        "",
+        "Why the default lies outside the thesis grid: not the unequal numbers of windows. The "
+        "sixteen Appendix 1 windows (four per amplitude, so all weights are 1) fitted together "
+        f"give K = {all16.K:.3f} 1/s, T = {all16.T * 1e3:.3f} ms too. The +-2 mm steps, rate "
+        "limited in the synthetic true valve, leave errors "
+        f"{big_rms / small_rms:.1f} times larger in RMS than the other amplitudes even when "
+        f"fitted alone (per-amplitude table: {big_rms * 1e3:.1f} against {small_rms * 1e3:.1f} um), "
+        "and the cost (2.2) sums absolute squared errors, so they dominate it whatever the "
+        "count. The thesis protocol leaves them out of the fit "
+        f"(`--windows thesis --fit-first 12`: K = {grad.K:.3f} 1/s, T = {grad.T * 1e3:.3f} ms); "
+        "`--per-amplitude` shows the drift with amplitude.",
         "",
         "## Figures",
         "",

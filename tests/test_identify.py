@@ -212,23 +212,35 @@ def test_amplitude_weights_make_the_optimum_independent_of_duplicated_windows():
     large = windows_of(model_record(17.0, 0.006, levels=(2.0, -2.0, 2.0, -2.0),
                                     noise_mm=0.003, seed=6))
     base = small + large
-    dup = base + [w for w in base if idf.amplitude_of(w) == 2.0]
+    dup = base + [w for w in base if idf.amplitude_of(w) == 0.25]
     assert len(dup) == len(base) + 3
     i0 = idf.Identification(base)
     i1 = idf.Identification(dup)
-    assert i1.window_weights()[-1] == pytest.approx(0.5 * i0.window_weights()[-1])
+    for ident in (i0, i1):          # amplitude 0.25 keeps its share, 1/4 of the total weight
+        wv = ident.window_weights()
+        small_ = np.array([idf.amplitude_of(w) == 0.25 for w in ident.windows])
+        assert wv[small_].sum() / wv.sum() == pytest.approx(0.25)
     r0, r1 = i0.fit(), i1.fit()
     assert r0.converged and r1.converged
     assert r1.K == pytest.approx(r0.K, rel=1e-5) and r1.T == pytest.approx(r0.T, rel=1e-4)
-    assert r1.cost == pytest.approx(r0.cost, rel=1e-6)
+    assert r1.cost == pytest.approx(r0.cost, rel=2e-5)
     assert r1.weights == "amplitude" and len(r1.window_weights) == len(dup)
+    # the intervals are the weighted least-squares ones, s^2 (J^T W J)^-1 with s^2 from the
+    # weighted residuals
+    r, J = i0.residuals(r0.K, r0.T, sens=True)
+    wm = np.broadcast_to(i0.window_weights(), r.shape)[i0.mask]
+    rv, Jm = r[i0.mask], J[i0.mask]
+    cov = np.sum(wm * rv ** 2) / (rv.size - 2) * np.linalg.inv(Jm.T @ (wm[:, None] * Jm))
+    assert [r0.std["K"], r0.std["T"]] == pytest.approx(np.sqrt(np.diag(cov)), rel=1e-6)
     # the same cost on a grid and in the grid search
     Ks, Ts = [r0.K - 0.3, r0.K, r0.K + 0.3], [r0.T * 0.9, r0.T, r0.T * 1.1]
-    np.testing.assert_allclose(i1.surface(Ks, Ts), i0.surface(Ks, Ts), rtol=1e-6)
-    # unweighted, the duplicates pull the fit towards the large steps' valve
+    np.testing.assert_allclose(i1.surface(Ks, Ts), i0.surface(Ks, Ts), rtol=2e-5)  # integrator tol
+    # unweighted, the duplicates pull the fit towards the small steps' valve (by far more
+    # than the weighted fits differ: the large steps' errors, 8 times larger, still dominate)
     n0 = idf.Identification(base, simulator=i0.sim, weights="none").fit()
     n1 = idf.Identification(dup, simulator=i1.sim, weights="none").fit()
-    assert n1.K < n0.K - 0.1 and n1.T > n0.T + 1e-4
+    assert n1.K > n0.K + 0.03 and n1.T < n0.T - 3e-5, (n0.K, n0.T, n1.K, n1.T)
+    assert abs(r1.K - r0.K) < 0.01 * (n1.K - n0.K)
     assert n0.cost == pytest.approx(np.mean(i0.window_sse(n0.K, n0.T)), rel=1e-9)
 
 
@@ -414,7 +426,7 @@ def shipped_default(tmp_path_factory):
 def test_cli_default_agrees_with_the_grid_method_on_the_shipped_data(shipped_default, tmp_path,
                                                                      capsys):
     """The default (auto windows, amplitude weights) against --method grid at the thesis's
-    resolution on a grid that contains the optimum (about 7 s)."""
+    resolution on a grid that contains the optimum (two CLI runs, a few seconds)."""
     s = shipped_default
     assert s["weights"] == "amplitude" and s["method"] == "gradient"
     used = [w for w in s["windows"] if w["used"]]

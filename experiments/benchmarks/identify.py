@@ -2,10 +2,12 @@
 in the same process, after the model is built, and their ratio.
 
     python experiments/benchmarks/identify.py [--data FILE] [--windows thesis|auto]
-                                              [--repeat N] [--json]
+                                              [--weights amplitude|none] [--repeat N] [--json]
 
 Default: the shipped SYNTHETIC record experiments/data/datak.mat, the thesis protocol (the
-twelve Appendix 1 fit windows), the thesis grid K 21:0.1:23, T 0.002:0.0002:0.004. Timed:
+twelve Appendix 1 fit windows), the thesis grid K 21:0.1:23, T 0.002:0.0002:0.004, the
+CLI's default window weights 'amplitude' (all 1 on the thesis windows: four per amplitude).
+Timed:
 
   gradient (auto start)      Levenberg-Marquardt from the data-driven start (the default)
   gradient (K=10, T=0.01)    the same from the issue's far start
@@ -49,6 +51,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(REPO / "experiments" / "data" / "datak.mat"))
     ap.add_argument("--windows", choices=("thesis", "auto"), default="thesis")
+    ap.add_argument("--weights", choices=idf.WEIGHTS, default=idf.WEIGHTS[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--repeat-grid", type=int, default=1)
     ap.add_argument("--json", action="store_true")
@@ -57,7 +60,7 @@ def main(argv=None):
     rec = vd.load_datak(a.data)
     wins = vd.thesis_windows(rec) if a.windows == "thesis" else vd.auto_windows(rec)
     t0 = time.perf_counter()
-    ident = idf.Identification(wins)
+    ident = idf.Identification(wins, weights=a.weights)
     build_s = time.perf_counter() - t0
     use = list(range(12)) if a.windows == "thesis" else None
     Ks, Ts = idf.grid_axes(idf.THESIS_GRID)
@@ -76,7 +79,9 @@ def main(argv=None):
     rows["grid (per window)"] = (t, r)
 
     n_w = len(use) if use is not None else len(ident.windows)
+    wv = ident.window_weights(use)
     out = {"data": a.data, "synthetic": True, "windows": a.windows, "n_windows": n_w,
+           "weights": a.weights, "window_weights_min_max": [float(wv.min()), float(wv.max())],
            "grid_points": int(Ks.size * Ts.size), "build_s": build_s,
            "build_single_valve_rig_s": build_single_s, "methods": {}, "ratios": {}}
     for name, (t, r) in rows.items():
@@ -89,11 +94,13 @@ def main(argv=None):
     out["gradient_cost_le_grid_best"] = bool(grad.cost <= grid.cost)
     out["agree_within_grid_step"] = bool(abs(grad.K - grid.K) <= 0.1 + 1e-12
                                          and abs(grad.T - grid.T) <= 0.0002 + 1e-12)
+    out["grid_best_on_edge"] = not grid.converged
     if a.json:
         print(json.dumps(out, indent=2))
         return 0
     print(f"valve identification benchmark: {a.data} (SYNTHETIC record), {a.windows} "
-          f"windows, {n_w} fitted, grid {Ks.size} x {Ts.size}")
+          f"windows, {n_w} fitted, grid {Ks.size} x {Ts.size}, weights {a.weights} "
+          f"(w {wv.min():.3g} .. {wv.max():.3g})")
     print(f"model build (not timed below): {build_s:.3f} s "
           f"(+ one-valve rig for the per-window grid {build_single_s:.3f} s)")
     print(f"{'method':26s} {'wall [s]':>9s} {'runs':>6s} {'iter':>5s} {'K [1/s]':>10s} "
@@ -104,7 +111,9 @@ def main(argv=None):
     for k, v in out["ratios"].items():
         print(f"ratio {k:50s} {v:7.1f}")
     print(f"gradient cost <= grid's best point: {out['gradient_cost_le_grid_best']}; "
-          f"agree within one grid step: {out['agree_within_grid_step']}")
+          f"agree within one grid step: {out['agree_within_grid_step']}"
+          + ("; the grid's best point is on its edge (the optimum lies outside the grid)"
+             if out["grid_best_on_edge"] else ""))
     return 0
 
 

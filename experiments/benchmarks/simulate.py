@@ -44,13 +44,16 @@ import scipy
 import scipy.integrate
 
 from barrel_ocp import io, metrics
-from barrel_ocp.core import hybrid
+from barrel_ocp.core import HybridIntegrator, hybrid
 from barrel_ocp.systems.elevation_axis import ElevationAxis
 
 OUT = Path(__file__).resolve().parents[1] / "out"
 SPEED_KMH, DURATION = 40.0, 20.0
 TARGET_WALL_S_PER_S = 0.1 / 20.0                   # issue 3: 20 s in at most 0.1 s
 OV = {"road.speed": SPEED_KMH / 3.6}
+#: CVODES without Newton iterations: LSODA stays on its non-stiff (Adams) method through
+#: this run, so the dithered closed loop is not stiff at these tolerances.
+ADAMS = {"linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
 
 
 def machine() -> dict:
@@ -64,7 +67,8 @@ def machine() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "casadi": ca.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-            "os": platform.platform()}
+            "os": platform.platform(),
+            "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
 
 
 def settle(ax, duration) -> float:
@@ -77,10 +81,17 @@ def peak_error(ax, res) -> float:
 
 
 # ------------------------------------------------------------------------------ ours
-def build(**kw):
-    """(axis, build seconds): assembly + compile of every mode + the first chunk integrator."""
+def build(solver_opts=None, **kw):
+    """(axis, build seconds): assembly + compile of every mode + the first chunk integrator.
+    `solver_opts`: CVODES options (ElevationAxis has no argument for them, so the
+    integrator is rebuilt with the same settings plus these)."""
     t0 = time.perf_counter()
     ax = ElevationAxis(**kw)
+    if solver_opts:
+        hi = ax.integrator
+        ax.integrator = HybridIntegrator(ax.system, ax.dt, rtol=hi.solver_opts["reltol"],
+                                         atol=hi.solver_opts["abstol"], chunk=hi.chunk,
+                                         solver_opts=solver_opts)
     t1 = time.perf_counter()
     ax.integrator.compile()
     fn = ax.integrator.fns(ax.system.initial_mode)
@@ -95,7 +106,10 @@ def count_cvodes(ax, duration):
     orig = hybrid._Run._call
 
     def counting(self, F, what, t, **kw):
+        t0 = time.perf_counter()
         r = orig(self, F, what, t, **kw)
+        acc["time_" + ("chunks" if what == "in a chunk" else "short_calls")] += \
+            time.perf_counter() - t0
         st = F.stats()
         for k in ("nfevals", "nsteps", "n_call_jacF", "netfails"):
             acc[k] += int(st.get(k, 0))
@@ -104,7 +118,9 @@ def count_cvodes(ax, duration):
 
     hybrid._Run._call = counting
     try:
+        t0 = time.perf_counter()
         res = ax.run(duration, OV)
+        acc["time_total"] = time.perf_counter() - t0
     finally:
         hybrid._Run._call = orig
     return dict(acc), res
@@ -314,13 +330,19 @@ def main(argv=None):
         variants.append(ours(f"ours, rtol {rt:g}, atol {at:g}", D, a.repeats, rtol=rt, atol=at)[2])
     say("ours, chunk 20 ...")
     variants.append(ours("ours, default, chunk 20", D, a.repeats, chunk=20)[2])
+    say("ours, Adams / functional iteration ...")
+    variants.append(ours("ours, default, Adams + functional iter.", D, a.repeats,
+                         solver_opts=ADAMS)[2])
     say("ours, dither off ...")
     nod = ours("ours, dither off", D, a.repeats, dither=False)[2]
+    nod_adams = ours("ours, dither off, Adams + functional iter.", D, a.repeats, dither=False,
+                     solver_opts=ADAMS)[2]
     nod_tight = ours("ours, dither off, tight (rtol 1e-10)", D, 1, dither=False, rtol=1e-10,
                      atol=1e-12)[2]
     for r in [base] + variants:
         r["peak_vs_tight_pct"] = 100 * (r["peak_mrad"] / tight["peak_mrad"] - 1)
-    nod["peak_vs_tight_pct"] = 100 * (nod["peak_mrad"] / nod_tight["peak_mrad"] - 1)
+    for r in (nod, nod_adams):
+        r["peak_vs_tight_pct"] = 100 * (r["peak_mrad"] / nod_tight["peak_mrad"] - 1)
     tight["peak_vs_tight_pct"] = 0.0
     nod_tight["peak_vs_tight_pct"] = 0.0
     base_sc = []
@@ -336,12 +358,13 @@ def main(argv=None):
                 r = {"label": f"scipy {method}", "error": str(e)}
             base_sc.append(r)
 
-    rows = [base, tight] + variants + [nod, nod_tight] + base_sc
+    rows = [base, tight] + variants + [nod, nod_adams, nod_tight] + base_sc
     hdr = (f"{'run':42s} {'wall [s]':>9s} {'x real time':>11s} {'rhs evals':>10s} "
            f"{'steps':>8s} {'events':>6s} {'peak [mrad]':>12s} {'vs tight':>9s}")
     lines = [f"{D:g} s at {SPEED_KMH:g} km/h, Appendix 3 road, dither on unless stated; "
              f"{info['cpu']}, {info['cores']} cores, Python {info['python']}, CasADi "
-             f"{info['casadi']}, scipy {info['scipy']}", "", hdr, "-" * len(hdr)]
+             f"{info['casadi']}, scipy {info['scipy']}; 1-min load average at the start "
+             f"{info['load_average_1min']:.1f}", "", hdr, "-" * len(hdr)]
     for r in rows:
         if "error" in r:
             lines.append(f"{r['label']:42s} failed: {r['error']}")
@@ -356,6 +379,11 @@ def main(argv=None):
               f"ours: {base['chunks']} chunks, {base['part_calls']} short CVODES calls "
               f"(event location and the interval after each event), {base['cvodes_calls']} "
               f"CVODES calls in all, {base.get('n_call_jacF', 0)} Jacobian evaluations",
+              f"where the time goes (counting run, {base['time_total']:.3f} s): CVODES chunks "
+              f"{base['time_chunks']:.3f} s, short CVODES calls {base['time_short_calls']:.3f} s, "
+              f"the rest (guard scans, event logic, Python) "
+              f"{base['time_total'] - base['time_chunks'] - base['time_short_calls']:.3f} s; "
+              f"{1e6 * base['time_chunks'] / max(base['nsteps'], 1):.1f} us per CVODES step",
               f"accuracy: peak error at the default tolerances is "
               f"{base['peak_vs_tight_pct']:+.3f} % from the rtol 1e-10 run (requirement: within "
               f"1 %): {'ok' if abs(base['peak_vs_tight_pct']) <= 1 else 'FAILED'}",
