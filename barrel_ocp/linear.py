@@ -20,10 +20,16 @@ Choices (and why):
   lowering flow gains differ: Kv sqrt(p_b) against Kv sqrt(p_a)); `linearise` takes the
   mean of the two one-sided Jacobians (states listed in `two_sided`, offset by +-5e-324,
   the smallest double, so that only the branch changes: every O(offset) term underflows
-  to exactly 0). For a
-  small sine of spool motion about null this mean is the describing function (the
-  fundamental of a sine through gains k+ and k- is (k+ + k-)/2), and it is the same mean
-  that defines k_s (spec 7), so G_u(0) = 0 dB by construction.
+  to exactly 0). For a small sine of spool motion about null this mean is the describing
+  function (the fundamental of a sine through gains k+ and k- is (k+ + k-)/2), and it is
+  the same mean that defines k_s (spec 7), so G_u(0) = 0 dB by construction. A moving
+  spool also has a flow-pressure coefficient Kv |x3| / (2 sqrt(dp)) that the
+  linearisation at null has not: it damps the hydraulic mode in large-signal tests (see
+  `sweep_point`).
+- Sweeps (`sweep_point`): sine tests through the nonlinear plant with the project's
+  HybridIntegrator, started on the linear model's periodic orbit, fitted by least
+  squares with the undamped hydraulic ringing as a nuisance term; they agree with the
+  linearisation to 0.1 dB below 20 Hz (G_d to 1e-3 dB everywhere).
 - Mode: `slip+` with joint.T_c = 0 (spec 8: Coulomb friction off). With T_c = 0 the slip
   equation is the viscous torque b omega_r alone, the barrel moves freely against its
   load, and theta_r = 0 with the static pressures is an equilibrium. `stick` would weld
@@ -38,8 +44,8 @@ Choices (and why):
   acceleration the inertial torque, so the linearised plant has inputs (theta_h, omega_h,
   alpha_h); with omega_h as the one input (theta_h = omega_h/s, alpha_h = s omega_h) the
   substitution z = x - B_alpha omega_h gives a proper state space (`hull_rate_input`).
-  The test `test_plant_matches_axis_block` checks that the plant's A is the closed-loop
-  A's plant block.
+  The test `test_plant_matches_the_closed_loop_plant_block` checks that the plant's A
+  is the closed-loop A's plant block.
 - Fits: G_u by Sanathanan-Koerner (lti.fit_tf) with the orders of (3.3) (1/4); G_d with
   the orders of (3.2) (3/4) on the SAME denominator, as the thesis's (3.2)-(3.3) share
   theirs: fitted independently at 3/4 a G_d whose true order is lower leaves free
@@ -595,6 +601,8 @@ def gff_from_fit(fit: dict, pole_rad_s=700.0):
     and the number of poles at -pole_rad_s in den."""
     gd, gu = fit["Gd"], fit["Gu"]
     nu = np.asarray(gu["num"], float)
+    if not np.any(nu):
+        raise ModelError("derived G_ff: the fitted G_u is identically zero")
     nu = nu[np.flatnonzero(nu)[0]:]
     num, den = lti.feedforward_from(gd["num"], gd["den"], nu, gu["den"], pole_rad_s)
     if num.size > 4 or den.size > 4:

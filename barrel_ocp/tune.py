@@ -439,46 +439,58 @@ class Tuner:
                           f"differences at rtol {TIGHT_RTOL:g}"}
 
 
-def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6):
-    """SLSQP on `problem.evaluate(z, grad)` -> {'f','df','c','dc'} with c >= 0.
-    Returns (z, history, scipy result)."""
+def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0.05):
+    """Trust-region SQP: each iteration is one SLSQP step (QP and line search) inside the
+    box |z - z_k| <= r (scaled variables). A step is accepted by a simple filter: if it
+    cuts the largest constraint violation by 10 %, or lowers the objective without
+    raising the violation (above 1e-6). The box grows after full accepted steps and
+    shrinks after rejected ones, so no step leaves the region where the linearisation
+    behind it holds.
+    `problem.evaluate(z, grad)` -> {'f','df','c','dc'} with c >= 0.
+    Returns (z, history, message)."""
     progress = progress or (lambda m: None)
-    hist = []
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    z = np.clip(np.asarray(z0, float), lo, hi)
 
-    def fun(z):
-        return problem.evaluate(z, False)["f"]
+    def viol(ev):
+        return float(np.max(np.maximum(-ev["c"], 0))) if len(ev["c"]) else 0.0
 
-    def jac(z):
-        return problem.evaluate(z)["df"]
-
-    def cfun(z):
-        return problem.evaluate(z, False)["c"]
-
-    def cjac(z):
-        return problem.evaluate(z)["dc"]
-
-    last = [np.array(z0, float)]
-
-    def callback(z):
-        ev = problem.evaluate(z)
-        viol = float(np.max(np.maximum(-ev["c"], 0))) if len(ev["c"]) else 0.0
-        step = float(np.linalg.norm(z - last[0]))
-        last[0] = np.array(z)
-        hist.append({"iteration": len(hist) + 1, "objective": float(ev["f"]),
-                     "violation": viol, "step": step})
-        progress(f"iter {len(hist):3d}  objective {ev['f']:.6g}  violation {viol:.3g}  step {step:.3g}")
-
-    ev0 = problem.evaluate(np.asarray(z0, float))
-    hist.append({"iteration": 0, "objective": float(ev0["f"]),
-                 "violation": float(np.max(np.maximum(-ev0["c"], 0))) if len(ev0["c"]) else 0.0,
-                 "step": 0.0})
-    progress(f"iter   0  objective {ev0['f']:.6g}  violation {hist[0]['violation']:.3g}")
-    res = scipy.optimize.minimize(fun, np.asarray(z0, float), jac=jac, method="SLSQP",
-                                  bounds=list(zip(lo, hi)),
-                                  constraints=[{"type": "ineq", "fun": cfun, "jac": cjac}]
-                                  if len(ev0["c"]) else [],
-                                  callback=callback, options={"maxiter": max_iter, "ftol": tol})
-    return res.x, hist, res
+    ev = problem.evaluate(z)
+    hist = [{"iteration": 0, "objective": float(ev["f"]), "violation": viol(ev), "step": 0.0,
+             "radius": radius}]
+    progress(f"iter   0  objective {ev['f']:.6g}  violation {viol(ev):.3g}")
+    r, message = radius, "iteration limit reached"
+    for k in range(1, max_iter + 1):
+        box = list(zip(np.maximum(lo, z - r), np.minimum(hi, z + r)))
+        cons = [{"type": "ineq", "fun": lambda x: problem.evaluate(x, False)["c"],
+                 "jac": lambda x: problem.evaluate(x)["dc"]}] if len(ev["c"]) else []
+        res = scipy.optimize.minimize(lambda x: problem.evaluate(x, False)["f"], z,
+                                      jac=lambda x: problem.evaluate(x)["df"], method="SLSQP",
+                                      bounds=box, constraints=cons,
+                                      options={"maxiter": 1, "ftol": tol})
+        zn = np.clip(res.x, lo, hi)
+        step = float(np.max(np.abs(zn - z)))
+        evn = problem.evaluate(zn, False)        # the gradient only if accepted
+        v0, v1 = viol(ev), viol(evn)
+        if v1 <= 0.9 * v0 or (evn["f"] < ev["f"] and v1 <= max(v0, 1e-6)):
+            good = step >= 0.9 * r
+            z, ev = zn, problem.evaluate(zn)
+            r = min(2 * r, 0.5) if good else r
+            accepted = True
+        else:
+            r *= 0.5
+            accepted = False
+        hist.append({"iteration": k, "objective": float(ev["f"]), "violation": viol(ev),
+                     "step": step if accepted else 0.0, "radius": r, "accepted": accepted})
+        progress(f"iter {k:3d}  objective {ev['f']:.6g}  violation {viol(ev):.3g}  "
+                 f"step {step:.3g}{'' if accepted else ' (rejected)'}  radius {r:.3g}")
+        if r < 1e-4:
+            message = "trust region below 1e-4: converged (no better point nearby)"
+            break
+        if accepted and step < 1e-5:
+            message = "step below 1e-5: converged"
+            break
+    return z, hist, message
 
 
 def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter=30,
@@ -502,11 +514,9 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
         gc = tuner.gradient_check(z0) if check_gradient else {}
         if gc:
             progress(f"gradient check: max relative error {gc['max_rel_err']:.2e}")
-        z, hist, res = optimise(tuner, z0, np.zeros(len(z0)), np.ones(len(z0)), max_iter, progress)
+        z, hist, message = optimise(tuner, z0, np.zeros(len(z0)), np.ones(len(z0)), max_iter,
+                                    progress)
         ev = tuner.evaluate(z)
-        if np.any(ev["c"] < -1e-6) or ev["f"] > ev0["f"]:
-            # SLSQP may stop on an infeasible or worse point; keep the best feasible one.
-            z, ev = z0, ev0
         gains = tuner.gains(z)
         out = TuneResult(g0, gains, float(ev0["f"]), float(ev["f"]), len(hist) - 1, hist,
                          [_case_row(c, r) for c, r in zip(obj.cases, ev0["cases"])],
@@ -515,7 +525,7 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
                          {"min_damping": ev["zeta"], "least_damped_hz": ev["zeta_hz"],
                           "min_damping_initial": ev0["zeta"],
                           "zero_modes_excluded": [{"state": n, "abs_eig": a} for n, a in ev["zero_modes"]]},
-                         gc, bool(res.success), str(res.message))
+                         gc, bool(np.all(ev["c"] >= -1e-6)), message)
         out.step_final["t"], out.step_final["y"] = ev["step"]["t"], ev["step"]["y"]
         out.step_initial["t"], out.step_initial["y"] = ev0["step"]["t"], ev0["step"]["y"]
         return out

@@ -697,20 +697,43 @@ class TrueValveParams:
 
     vmax is `vmax_pos_mm_s` for opening in + and `vmax_neg_mm_s` in -.  For small signals
     this is K0 / (s (tau1 s + 1)(tau2 s + 1) + K0), close to the identified model with K = K0
-    and T = tau1 + tau2.  The pilot-flow saturation makes large steps rate limited (slower,
-    ramp-like, effectively lower gain and a different damping); the dead band makes the
-    last ~db/K0 mm creep.  p(t) is the supply-pressure factor of the test rig (1 in
-    steady operation).  Defaults are calibrated so that a +-0.5 mm step has a 63 % time
-    close to the thesis's K = 21.8 1/s, T = 3.2 ms (about 46 ms), +-1 mm is a little
-    slower and +-2 mm clearly slower (rate limited), and a fit of the identified model to
-    the twelve Appendix 1 'fit' steps gives about K = 21.8, T = 3.2 ms.
+    and T = tau1 + tau2.  The pilot-flow saturation (soft, tanh) lowers the spool velocity
+    of the larger steps: a +-2 mm step (4 mm, a demanded velocity of up to about K0 x 4 mm
+    = 90 mm/s) peaks about 7 % slower per mm of step than the smaller ones, so the large
+    steps are slower and their best-fitting T is larger, without a hard ramp (the first
+    calibration below had one); the dead band makes the
+    last ~db/K0 mm creep.  p(t) is the supply-pressure factor of the test rig (1 in steady
+    operation).
+
+    Calibration (defaults; clean steps from -I to +I at rest, steady rig, no sensor
+    effects; model: the identified K/(T s^2 + s + K) with the thesis's K = 21.8 1/s, T =
+    3.2 ms, whose 63 % time is 46.0 ms and whose peak velocity is 18.9 mm/s per mm of step;
+    velocities from 1 ms differences, `make_valve_data`'s description holds the 63 % times
+    under 'true_valve_t63_s'):
+
+        I [mm]   63 % time [ms]   peak velocity / step [1/s]
+        0.25     46.3             19.4
+        0.5      45.6             19.5
+        1.0      45.6             19.3
+        2.0      47.1             18.2
+
+    The step times hardly move with the amplitude; the shape does: fits of the identified
+    model per amplitude on the seed-0 record (`identify --per-amplitude`) give T growing
+    with the amplitude (about 2.2, 2.9, 3.3 and 4.0 ms for +-0.25, 0.5, 1 and 2 mm, K 21.0
+    to 21.9 1/s), the thesis's observation (Section 2.2.1, Fig. 14).  The defaults were
+    chosen so that the thesis protocol (the twelve Appendix 1 'fit' steps) gives about K =
+    21.8 1/s, T = 3.2 ms and the fit to every step (`--windows auto`, amplitude weights)
+    about K = 21.5 1/s, T = 3.7 ms, both inside the thesis's search grid (K 21-23 1/s, T 2-4
+    ms).  (The first calibration, pilot-flow limits 64/60 mm/s, K0 23.4 1/s, tau2 2.25 ms,
+    made the +-2 mm steps so rate limited that the fit to every step left the grid: K 19.3
+    1/s, T 5.7 ms.)
     """
 
-    K0_per_s: float = 23.4
+    K0_per_s: float = 22.5
     tau1_s: float = 0.0006
-    tau2_s: float = 0.00225
-    vmax_pos_mm_s: float = 64.0
-    vmax_neg_mm_s: float = 60.0
+    tau2_s: float = 0.0028
+    vmax_pos_mm_s: float = 150.0
+    vmax_neg_mm_s: float = 140.0
     deadband_mm_s: float = 0.25
 
     def as_dict(self) -> dict:
@@ -835,15 +858,17 @@ def make_valve_data(seed: int = 0) -> tuple[np.ndarray, dict]:
 
     The "true" valve (`TrueValveParams`, simulated by scipy RK45 with max step 1 ms,
     independent of the project's integrator): three stages -- first stage a fast lag
-    (0.6 ms), second stage a lag (2.25 ms), third-stage spool velocity proportional to the
-    second stage through a pilot-flow saturation (tanh, 64 mm/s moving +, 60 mm/s moving -)
-    and a smooth null dead band (0.25 mm/s, about 0.011 mm), inside a position loop of
-    small-signal gain 23.4 1/s.  Mid amplitudes (+-0.5 mm) behave close to K = 21.8 1/s,
-    T = 3.2 ms (63 % time within a few % of the model's 46 ms); +-1 mm is a little slower
-    and +-2 mm (4 mm steps, rate limited) clearly slower.  A least-squares fit of
-    T x'' + x' = K (x_d - x) to the twelve Appendix 1 'fit' windows, started from the
-    measured state, lands near the thesis's K = 21.8, T = 3.2 ms; fits per amplitude differ
-    (the thesis's observation), most for +-2 mm (K about 19, T about 7 ms).
+    (0.6 ms), second stage a lag (2.8 ms), third-stage spool velocity proportional to the
+    second stage through a soft pilot-flow saturation (tanh, 150 mm/s moving +, 140 mm/s
+    moving -) and a smooth null dead band (0.25 mm/s, about 0.011 mm), inside a position
+    loop of small-signal gain 22.5 1/s.  Every amplitude's 63 % time is within a few % of
+    the identified model's 46 ms (+-2 mm the slowest, 47 ms), but the response shape
+    changes with the amplitude: fits of T x'' + x' = K (x_d - x) per amplitude differ (the
+    thesis's observation), T growing from about 2.2 ms (+-0.25 mm) to 4.0 ms (+-2 mm, the
+    steps the pilot-flow saturation slows).  A least-squares fit to the twelve Appendix 1
+    'fit' windows, started from the measured state, lands near the thesis's K = 21.8,
+    T = 3.2 ms; the fit to every step (auto windows) lands at about K = 21.5, T = 3.7 ms,
+    also inside the thesis's search grid.
 
     Test-rig effects: power-up at t = 0 with the spool at -0.35 mm and the supply pressure
     building up (velocity factor 1 - 0.85 exp(-t/1.2 s)); a mechanical knock at 20.5 s and a

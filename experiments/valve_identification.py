@@ -34,6 +34,9 @@ REPO = Path(__file__).resolve().parents[1]
 NOTE = "SYNTHETIC record (barrel_ocp.valvedata.make_valve_data, seed 0), not the thesis's test data"
 
 
+TV = vd.TrueValveParams()
+
+
 def timed(f, repeat=1):
     best, out = math.inf, None
     for _ in range(repeat):
@@ -143,8 +146,10 @@ def main(argv=None):
         "",
         f"**Data: {NOTE}.** The thesis's test record is not public. The shipped "
         "`experiments/data/datak.mat` is written by `barrel-ocp make-valve-data --seed 0` from a "
-        "three-stage \"true\" valve (first-stage lag 0.6 ms, second-stage lag 2.25 ms, "
-        "pilot-flow-limited third stage 64/60 mm/s, a small null dead band, loop gain 23.4 1/s), "
+        "three-stage \"true\" valve (first-stage lag {tau1:.2g} ms, second-stage lag {tau2:.3g} ms, "
+        "pilot-flow-limited third stage {vpos:g}/{vneg:g} mm/s, a small null dead band, loop gain {K0:g} 1/s), "
+        .format(tau1=TV.tau1_s * 1e3, tau2=TV.tau2_s * 1e3, vpos=TV.vmax_pos_mm_s,
+                vneg=TV.vmax_neg_mm_s, K0=TV.K0_per_s) +
         "with LVDT noise, drift, ADC quantisation, rig transients and disturbances outside the "
         "Appendix 1 windows. Its parameters were calibrated so that the thesis protocol lands "
         "near the thesis's K = 21.8 1/s, T = 3.2 ms: agreement with the thesis's numbers is by "
@@ -218,8 +223,7 @@ def main(argv=None):
         "",
         "As the thesis observed (2.2.1), no single (K, T) fits every amplitude: on this record "
         "T grows with the amplitude and the +-2 mm steps (rate limited in the true valve) want "
-        "a clearly lower K and a much larger T, which is why the thesis's protocol, fitted "
-        "without them, predicts them worst.",
+        "a larger T, which is why the thesis's protocol, fitted without them, predicts them worst.",
         "",
         "## The CLI's default windows",
         "",

@@ -27,9 +27,6 @@ JSON_KEYS = {"K", "T", "cost", "rms_mm", "ci95", "method", "iterations", "window
              "weights"}
 WINDOW_KEYS = {"start_sample", "demand_mm", "rms_mm", "used", "weight"}
 SHIPPED = REPO / "experiments" / "data" / "datak.mat"
-#: A grid at the thesis's resolution (0.1 1/s, 0.2 ms) around the default fit of the
-#: shipped record, which lies outside the thesis's grid (K 21-23, T 2-4 ms).
-COVERING_GRID = "18.6:0.1:20,0.005:0.0002:0.0064"
 
 
 def model_record(K, T, levels=LEVELS, seg_s=0.6, lead_s=0.3, noise_mm=0.0, seed=0, h=1e-3):
@@ -412,41 +409,71 @@ def test_cli_make_valve_data(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def shipped_default(tmp_path_factory):
-    """`barrel-ocp identify --data experiments/data/datak.mat --json` (the default)."""
+    """`barrel-ocp identify --data experiments/data/datak.mat --json` (the default), with
+    `--per-amplitude` (which adds the per-amplitude fits and leaves the main fit as it is)."""
     import contextlib
     import io as _io
     out, err = _io.StringIO(), _io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = cli.main(["identify", "--data", str(SHIPPED), "--json", "--no-plots",
-                         "--out", str(tmp_path_factory.mktemp("shipped"))])
+                         "--per-amplitude", "--out", str(tmp_path_factory.mktemp("shipped"))])
     assert code == 0, err.getvalue()
     return json.loads(out.getvalue())
 
 
 def test_cli_default_agrees_with_the_grid_method_on_the_shipped_data(shipped_default, tmp_path,
                                                                      capsys):
-    """The default (auto windows, amplitude weights) against --method grid at the thesis's
-    resolution on a grid that contains the optimum (two CLI runs, a few seconds)."""
+    """The default (auto windows, amplitude weights) against `--method grid` on the thesis's
+    own grid (K 21:0.1:23, T 0.002:0.0002:0.004), the acceptance item: to within the grid's
+    resolution, with the grid's best point inside the grid (two CLI runs, a few seconds)."""
     s = shipped_default
-    assert s["weights"] == "amplitude" and s["method"] == "gradient"
+    assert s["weights"] == "amplitude" and s["method"] == "gradient" and s["converged"]
     used = [w for w in s["windows"] if w["used"]]
     assert sum(w["weight"] for w in used) == pytest.approx(len(used))
     assert all(w["weight"] == 0.0 for w in s["windows"] if not w["used"])
-    code, out, err = _run(["identify", "--data", str(SHIPPED), "--method", "grid", "--grid",
-                           COVERING_GRID, "--json", "--no-plots", "--out", str(tmp_path / "g")],
-                          capsys)
+    code, out, err = _run(["identify", "--data", str(SHIPPED), "--method", "grid", "--json",
+                           "--no-plots", "--out", str(tmp_path / "g")], capsys)
     assert code == 0, err
     g = json.loads(out)
+    assert g["grid"]["K"] == pytest.approx([21.0, 23.0, 21])
+    assert g["grid"]["T"] == pytest.approx([0.002, 0.004, 11])
     assert g["weights"] == "amplitude" and g["converged"], g["message"]   # not on its edge
     assert abs(s["K"] - g["K"]) <= 0.1 and abs(s["T"] - g["T"]) <= 0.0002
     assert s["cost"] <= g["cost"] * (1 + 1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="the default fit of the shipped record (K ~ 19.3 1/s, "
-                   "T ~ 5.7 ms) lies outside the thesis's grid (K 21-23, T 2-4 ms): the +-2 mm "
-                   "steps of the rate-limited synthetic valve dominate the cost (2.2) even with "
-                   "equal weight per amplitude, so the grid's best point is its corner "
-                   "(21, 0.004)")
 def test_cli_default_lies_inside_the_thesis_grid_on_the_shipped_data(shipped_default):
-    (klo, _, khi), (tlo, _, thi) = idf.THESIS_GRID
-    assert klo <= shipped_default["K"] <= khi and tlo <= shipped_default["T"] <= thi
+    """On the synthetic record (K about 21.5 1/s, T about 3.7 ms), not on its edge."""
+    (klo, kst, khi), (tlo, tst, thi) = idf.THESIS_GRID
+    assert klo + kst <= shipped_default["K"] <= khi - kst
+    assert tlo + tst <= shipped_default["T"] <= thi - tst
+
+
+def test_per_amplitude_fits_drift_on_the_shipped_data(shipped_default):
+    """The thesis's observation (2.2.1): no single (K, T) for every amplitude; on the
+    synthetic record T grows with the amplitude, the +-2 mm steps (slowed by the true valve's
+    pilot-flow saturation) the slowest."""
+    rows = {r["amplitude_mm"]: r for r in shipped_default["per_amplitude"]}
+    assert {0.25, 0.5, 1.0, 2.0} <= set(rows)
+    assert all(rows[a]["converged"] for a in (0.25, 0.5, 1.0, 2.0))
+    T = {a: rows[a]["T"] for a in (0.25, 0.5, 1.0, 2.0)}
+    assert T[0.25] < T[0.5] < T[1.0] < T[2.0], T
+    assert T[2.0] >= 1.2 * T[0.5], T
+    for a, b in ((0.5, 2.0), (1.0, 2.0)):  # far apart compared with their intervals
+        assert rows[a]["ci95"]["T"][1] < rows[b]["ci95"]["T"][0]
+
+
+def test_cli_thesis_protocol_on_the_shipped_data(tmp_path, capsys):
+    """`--windows thesis --fit-first 12`: near the thesis's K = 21.8 1/s, T = 3.2 ms (by
+    construction of the synthetic valve), inside the thesis's grid, checked on the +-2 mm
+    windows."""
+    code, out, err = _run(["identify", "--data", str(SHIPPED), "--windows", "thesis",
+                           "--fit-first", "12", "--json", "--no-plots",
+                           "--out", str(tmp_path / "t")], capsys)
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["converged"]
+    assert s["K"] == pytest.approx(vd.NOMINAL_K, abs=0.2)
+    assert s["T"] == pytest.approx(vd.NOMINAL_T, abs=0.0002)
+    assert [w["role"] for w in s["windows"]] == ["fit"] * 12 + ["check"] * 4
+    assert 0 < s["validation_rms_mm"] < 0.05

@@ -235,6 +235,22 @@ def test_thesis_pressure_feedback_removes_damping(axis):
     assert st["thesis"]["Appendix 3"]["closed_unstable"]
 
 
+def test_hull_driven_closed_loop_and_feed_forward_rejection(axis):
+    """The closed loop with the hull as an input is the axis's own closed loop (same A on
+    the axis's states), its barrel angle follows the hull at no frequency at DC (position
+    loop), and the derived G_ff, exact -G_d/G_u but for the gyro's lag and the added poles,
+    rejects the hull's motion far better than none at low frequency."""
+    A, B, C, D = linear.closed_loop_disturbance(axis, outputs=("barrel.flange.phi",))
+    A_cl = linear.closed_loop(axis).A()
+    n = A_cl.shape[0]
+    assert_allclose(A[:n, :n], A_cl, rtol=1e-12, atol=1e-12 * np.abs(A_cl).max())
+    g = linear.derived_gff(axis, 700.0)["params"]
+    w = TWO_PI * np.array([0.5, 1.0])
+    H = lambda ov: np.abs(lti.freqresp_ss(*linear.closed_loop_disturbance(
+        axis, ov, outputs=("barrel.flange.phi",)), w)[0, 0])
+    assert np.all(H(g) < 0.1 * H({"controller.k_dff": 0.0}))
+
+
 # ------------------------------------------------------------------ sweeps
 
 

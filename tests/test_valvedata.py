@@ -426,15 +426,42 @@ def test_true_valve_mid_amplitude_is_close_to_the_identified_model(record):
             assert t63 == pytest.approx(t63_model, rel=0.30), w.label
 
 
+def _clean_peak_velocity_per_mm(amp):
+    """Largest 1-ms velocity of a clean step from -amp to +amp, per mm of step [1/s]."""
+    t = np.arange(1500) * 1e-3
+    d = np.where(np.arange(t.size) >= 100, amp, -amp)
+    x = vd.simulate_true_valve(t, d, x0_mm=-amp)
+    return float(np.max(np.diff(x[100:])) / 1e-3 / (2 * amp))
+
+
 def test_true_valve_large_steps_are_slower_than_small_ones(record):
-    small, large = _clean_t63(0.25), _clean_t63(2.0)
-    assert large > 1.15 * small
-    assert _clean_t63(1.0) <= large
+    """The pilot-flow saturation slows the +-2 mm steps: a slightly later 63 % time and a
+    lower peak velocity per mm of step than the smaller steps (a linear valve has the same
+    for every amplitude).  The larger difference is in the fitted T (tests/test_identify.py,
+    per-amplitude fits)."""
+    t63 = {a: _clean_t63(a) for a in (0.25, 0.5, 1.0, 2.0)}
+    assert t63[2.0] > 1.01 * max(t63[0.25], t63[0.5], t63[1.0]), t63
+    assert t63[2.0] > 1.025 * t63[0.5], t63
+    vel = {a: _clean_peak_velocity_per_mm(a) for a in (0.5, 2.0)}
+    assert vel[2.0] < 0.96 * vel[0.5], vel
     by_amp = {}
     for w in vd.thesis_windows(record):
-        t63 = vd.step_fraction_time(w.t_rel_s, w.position_mm, w.x0_mm, w.demand_mm)
-        by_amp.setdefault(abs(w.demand_mm), []).append(t63)
-    assert min(by_amp[2.0]) > max(by_amp[0.25])
+        t63w = vd.step_fraction_time(w.t_rel_s, w.position_mm, w.x0_mm, w.demand_mm)
+        by_amp.setdefault(abs(w.demand_mm), []).append(t63w)
+    for a in (0.25, 0.5, 1.0):  # also on the noisy record, every window
+        assert min(by_amp[2.0]) > max(by_amp[a]), (a, by_amp)
+
+
+def test_true_valve_calibration_table():
+    """The parameters, 63 % times and peak velocities documented in `TrueValveParams`."""
+    assert vd.TrueValveParams().as_dict() == pytest.approx({
+        "K0_per_s": 22.5, "tau1_s": 0.0006, "tau2_s": 0.0028, "vmax_pos_mm_s": 150.0,
+        "vmax_neg_mm_s": 140.0, "deadband_mm_s": 0.25, "deadband_position_mm": 0.25 / 22.5})
+    assert vd.model_step_fraction_time() == pytest.approx(0.0460, abs=5e-5)
+    table = {0.25: (46.3, 19.4), 0.5: (45.6, 19.5), 1.0: (45.6, 19.3), 2.0: (47.1, 18.2)}
+    for amp, (t63_ms, vel) in table.items():
+        assert _clean_t63(amp) * 1e3 == pytest.approx(t63_ms, abs=0.06), amp
+        assert _clean_peak_velocity_per_mm(amp) == pytest.approx(vel, abs=0.06), amp
 
 
 def test_generator_layout_and_description(generated):

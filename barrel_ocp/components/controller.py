@@ -163,7 +163,7 @@ class CascadeController(Fragment):
 
     Parameters (all from the model file; Table 2 / spec values in brackets):
       pos_kp [1/s] (5), pos_ki [1/s^2] (0), vel_kp [-] (1.2; rad/s -> rad/s),
-      vel_ki [1/s] (5), vel_kd [s] (0), deriv_N [rad/s] (1000, spec choice),
+      vel_ki [1/s] (5), vel_kd [s] (0; either sign), deriv_N [rad/s] (1000, spec choice),
       k_vff [-] (1), k_dff [-] (1; 0 = off),
       gff_n3, gff_n2, gff_n1, gff_n0 [numerator, descending powers of s] and
       gff_d3, gff_d2, gff_d1, gff_d0 [denominator] of G_ff (3.5)
@@ -192,7 +192,10 @@ class CascadeController(Fragment):
         vkp = P("vel_kp", "", doc="velocity P gain (rad/s -> rad/s)", bounds=POS,
                 source="thesis Table 2")
         vki = P("vel_ki", "1/s", doc="velocity I gain", bounds=POS, source="thesis Table 2")
-        vkd = P("vel_kd", "s", doc="velocity D gain", bounds=POS, source="thesis Table 2")
+        # Either sign: with the valve's ~113 deg of lag at the 28 Hz hydraulic mode a
+        # negative derivative gain is what adds damping there (see barrel-ocp tune).
+        vkd = P("vel_kd", "s", doc="velocity D gain (either sign)", bounds=FREE,
+                source="thesis Table 2")
         N = P("deriv_N", "rad/s", doc="derivative filter bandwidth", bounds=STRICT_POS,
               source="spec 7 [choice]")
         kvff = P("k_vff", "", doc="velocity feed-forward gain", bounds=POS,
