@@ -177,7 +177,7 @@ class Evaluator:
                                                "reference.step_time_s": st.time_s,
                                                "reference.step_rise_s": st.rise_s,
                                                "road.amplitude": 0.0}, **kw)
-        self.lin = ClosedLoop(self.road)
+        self.lin = Damping(self.road)
 
     def overrides(self, gains: dict) -> dict:
         return {f"controller.{k}": v for k, v in gains.items()}
@@ -224,68 +224,24 @@ class Evaluator:
         return out
 
 
-class ClosedLoop:
-    """The linearised closed loop at the static operating point (no road, no dither,
-    Coulomb friction off, joint slipping: the loop's small-signal dynamics), as a CasADi
-    function of the parameters, with the damping of its least-damped pole and the exact
-    gradient of that damping (left/right eigenvectors)."""
+class Damping:
+    """The closed-loop damping constraint from `barrel_ocp.linear` (the linearised loop
+    at the static operating point, Coulomb friction off, valve gain the mean of its
+    raising and lowering branches), with the exact gradient from the eigenvectors."""
 
     def __init__(self, axis):
-        s = axis.system
         self.axis = axis
-        mm = s.mode_model(("slip+",))
-        from .core import time as t
-        A = ca.jacobian(mm.exprs["xdot"], s.x)
-        x0 = axis._x0_fn(s.p)[0]
-        A = ca.substitute(ca.substitute(A, t, 0.0), s.x, x0)
-        self.n = A.shape[0]
-        self.A = ca.Function("A", [s.p], [A, ca.jacobian(ca.vec(A), s.p)])
-        self.names = s.state_names
 
-    def params(self, gains):
-        ov = {f"controller.{k}": v for k, v in gains.items()}
-        ov.update({"road.amplitude": 0.0, "controller.dither_amp": 0.0, "joint.T_c": 0.0,
-                   "road.speed": 1.0})
-        return self.axis.param_vector(ov)
-
-    def poles(self, gains, zero_tol=1e-6):
-        A = np.array(self.A(self.params(gains))[0])
-        lam = np.linalg.eigvals(A)
-        keep = np.abs(lam) > zero_tol
-        return lam, keep
-
-    def min_damping(self, gains, free=None, zero_tol=1e-6):
+    def min_damping(self, gains, free=None):
         """(zeta_min, f_hz, gradient w.r.t. the `free` gains or None, zero modes)."""
-        p = self.params(gains)
-        A, dA_all = (np.array(m) for m in self.A(p))
-        lam, V = np.linalg.eig(A)
-        keep = np.nonzero(np.abs(lam) > zero_tol)[0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            zeta = -lam.real / np.abs(lam)
-        i = keep[np.argmin(zeta[keep])]
-        li = lam[i]
-        zero = [(self.describe_mode(V[:, j]), float(abs(lam[j]))) for j in range(len(lam))
-                if j not in keep]
-        out = (float(zeta[i]), float(abs(li) / (2 * math.pi)), None, zero)
-        if free is None:
-            return out
-        W = np.linalg.inv(V)                  # rows: left eigenvectors
-        w, v = W[i], V[:, i]
-        s = self.axis.system
-        grad = []
-        for k in free:
-            j = s.param_names.index(f"controller.{k}")
-            dA = dA_all[:, j].reshape(self.n, self.n, order="F")   # exact, from CasADi
-            dl = w @ dA @ v                   # w v = 1 by construction
-            # zeta = -Re(l)/|l|: d zeta = -(Re(dl) |l| - Re(l) Re(conj(l) dl)/|l|) / |l|^2
-            m = abs(li)
-            dm = (li.conjugate() * dl).real / m
-            grad.append(-(dl.real * m - li.real * dm) / m**2)
-        return out[0], out[1], np.array(grad), zero
-
-    def describe_mode(self, v):
-        k = int(np.argmax(np.abs(v)))
-        return self.names[k]
+        from .linear import closed_loop, closed_loop_damping_of
+        ov = {f"controller.{k}": v for k, v in gains.items()}
+        wrt = [f"controller.{k}" for k in free] if free else None
+        r = closed_loop_damping_of(self.axis, ov, wrt)
+        grad = np.array([r["grad"][q] for q in wrt]) if wrt else None
+        zero = [(z["name"], z["abs_rad_s"]) for z in closed_loop(self.axis).modal(ov)["zero_modes"]] \
+            if free else []
+        return r["min_damping"], r["least_damped_hz"], grad, zero
 
 
 # ---- workers ------------------------------------------------------------------------------
@@ -440,55 +396,70 @@ class Tuner:
 
 
 def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0.05):
-    """Trust-region SQP: each iteration is one SLSQP step (QP and line search) inside the
-    box |z - z_k| <= r (scaled variables). A step is accepted by a simple filter: if it
-    cuts the largest constraint violation by 10 %, or lowers the objective without
-    raising the violation (above 1e-6). The box grows after full accepted steps and
-    shrinks after rejected ones, so no step leaves the region where the linearisation
-    behind it holds.
-    `problem.evaluate(z, grad)` -> {'f','df','c','dc'} with c >= 0.
+    """Trust-region SQP with a damped-BFGS model of the objective's curvature.
+
+    Each iteration solves the quadratic subproblem
+        min_d  g.d + d'Bd/2   s.t.  c + J d >= 0,  lo <= z + d <= hi,  |d|_inf <= r
+    (a small dense QP, by scipy's SLSQP; no simulation), then evaluates z + d. A simple
+    filter accepts the step if it cuts the largest constraint violation by 10 %, or
+    lowers the objective without raising the violation above max(current, 1e-6). The
+    radius r doubles after full accepted steps and halves after rejected ones; B is
+    updated from accepted steps (Powell's damping keeps it positive definite).
+    `problem.evaluate(z, grad)` -> {'f','df','c','dc'} with c >= 0 (scaled variables).
     Returns (z, history, message)."""
     progress = progress or (lambda m: None)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     z = np.clip(np.asarray(z0, float), lo, hi)
+    n = len(z)
 
     def viol(ev):
         return float(np.max(np.maximum(-ev["c"], 0))) if len(ev["c"]) else 0.0
 
     ev = problem.evaluate(z)
+    B = np.eye(n) * max(np.linalg.norm(ev["df"]), 1e-12) / radius
     hist = [{"iteration": 0, "objective": float(ev["f"]), "violation": viol(ev), "step": 0.0,
              "radius": radius}]
     progress(f"iter   0  objective {ev['f']:.6g}  violation {viol(ev):.3g}")
     r, message = radius, "iteration limit reached"
     for k in range(1, max_iter + 1):
-        box = list(zip(np.maximum(lo, z - r), np.minimum(hi, z + r)))
-        cons = [{"type": "ineq", "fun": lambda x: problem.evaluate(x, False)["c"],
-                 "jac": lambda x: problem.evaluate(x)["dc"]}] if len(ev["c"]) else []
-        res = scipy.optimize.minimize(lambda x: problem.evaluate(x, False)["f"], z,
-                                      jac=lambda x: problem.evaluate(x)["df"], method="SLSQP",
-                                      bounds=box, constraints=cons,
-                                      options={"maxiter": 1, "ftol": tol})
-        zn = np.clip(res.x, lo, hi)
-        step = float(np.max(np.abs(zn - z)))
-        evn = problem.evaluate(zn, False)        # the gradient only if accepted
+        g, c, J = ev["df"], ev["c"], ev["dc"]
+        box = list(zip(np.maximum(lo - z, -r), np.minimum(hi - z, r)))
+        qp = scipy.optimize.minimize(
+            lambda d: g @ d + 0.5 * d @ B @ d, np.zeros(n), jac=lambda d: g + B @ d,
+            method="SLSQP", bounds=box,
+            constraints=[{"type": "ineq", "fun": lambda d: c + J @ d, "jac": lambda d: J}]
+            if len(c) else [], options={"maxiter": 200, "ftol": 1e-14})
+        d = np.clip(qp.x, [b[0] for b in box], [b[1] for b in box])
+        step = float(np.max(np.abs(d))) if n else 0.0
+        evn = problem.evaluate(z + d, False)        # the gradient only if accepted
         v0, v1 = viol(ev), viol(evn)
-        if v1 <= 0.9 * v0 or (evn["f"] < ev["f"] and v1 <= max(v0, 1e-6)):
-            good = step >= 0.9 * r
-            z, ev = zn, problem.evaluate(zn)
-            r = min(2 * r, 0.5) if good else r
-            accepted = True
+        accepted = v1 <= 0.9 * v0 or (evn["f"] < ev["f"] and v1 <= max(v0, 1e-6))
+        if accepted:
+            evn = problem.evaluate(z + d)
+            y = evn["df"] - g
+            Bs = B @ d
+            sBs, sy = d @ Bs, d @ y
+            if sBs > 0:
+                th = 1.0 if sy >= 0.2 * sBs else 0.8 * sBs / (sBs - sy)
+                yb = th * y + (1 - th) * Bs
+                B = B - np.outer(Bs, Bs) / sBs + np.outer(yb, yb) / (d @ yb)
+            z, ev = z + d, evn
+            if step >= 0.9 * r:
+                r = min(2 * r, 0.5)
         else:
             r *= 0.5
-            accepted = False
         hist.append({"iteration": k, "objective": float(ev["f"]), "violation": viol(ev),
                      "step": step if accepted else 0.0, "radius": r, "accepted": accepted})
         progress(f"iter {k:3d}  objective {ev['f']:.6g}  violation {viol(ev):.3g}  "
                  f"step {step:.3g}{'' if accepted else ' (rejected)'}  radius {r:.3g}")
         if r < 1e-4:
-            message = "trust region below 1e-4: converged (no better point nearby)"
+            message = "trust region below 1e-4: no better point nearby (converged)"
             break
         if accepted and step < 1e-5:
-            message = "step below 1e-5: converged"
+            message = "step below 1e-5 (converged)"
+            break
+        if accepted and abs(hist[-2]["objective"] - ev["f"]) < tol * abs(ev["f"]) and viol(ev) < 1e-6:
+            message = f"objective change below {tol:g} (converged)"
             break
     return z, hist, message
 

@@ -531,6 +531,7 @@ class _Run:
             SS[0] = S
         k, t_cur, on_grid = 0, tg[0], True
         M = min(hi.chunk, nt - 1)
+        fallback_until = 0
         while k < nt - 1:
             if on_grid and k and self.u.shape[1] and np.any(self.u[k] != self.u[k - 1]):
                 # An input step may push a guard past zero: check as on entry.
@@ -539,7 +540,8 @@ class _Run:
                 if S is not None:
                     SS[k] = S
             fn = hi.fns(self.mode)
-            if on_grid:
+            r = None
+            if on_grid and k >= fallback_until:
                 n_av = min(M, nt - 1 - k)
                 useg = self.u[k: k + M]
                 if len(useg) < M:
@@ -547,7 +549,14 @@ class _Run:
                 F = fn.chunk(M, hi.dt)
                 pp = np.concatenate([self.p, [t_cur]])
                 self.stats["chunks"] += 1
-                r = self._call(F, "in a chunk", t_cur, x0=x / self.n, p=pp, u=useg.T)
+                try:
+                    r = self._call(F, "in a chunk", t_cur, x0=x / self.n, p=pp, u=useg.T)
+                except NumericalError:
+                    # A long chunk can run past a guard into a region where the model
+                    # fails before the guards are checked; go interval by interval.
+                    fallback_until = k + M
+                    self.stats["chunk_fallbacks"] = self.stats.get("chunk_fallbacks", 0) + 1
+            if r is not None:
                 Xc = (np.array(r["xf"]) * self.n[:, None]).T[:n_av]
                 hit = self._scan(fn, k, x, Xc)
                 if hit is not None and hit[0] > n_av:
