@@ -4,14 +4,15 @@ stick/slip and stop events).
 
 Problem (all of it stated in the model file's [tune] table or an --objective TOML):
 
-    minimise   sum_c w_c ISE_c(g) / ISE_c(g0)  +  w_s ITAE_step(g) / ITAE_step(g0)
+    minimise   sum_c w_c [ISE_c(g)/ISE_c(g0) + w_p PEAK_c(g)/PEAK_c(g0)]
+               + w_s ITAE_step(g) / ITAE_step(g0)
     subject to overshoot of the step <= overshoot_max          (thesis 4.5: 15 %)
                max |x_d| / x_max <= 1 on every road case        (spool demand limit)
                damping of every closed-loop pole >= min_damping  (linearised loop)
                lo <= g <= hi
 
-ISE_c = integral of the squared stabilisation error of road case c; ITAE = integral of
-t |e| of a step that stays clear of the stops. Maxima are aggregated smoothly
+ISE_c = integral of the squared stabilisation error of road case c, PEAK_c its (smooth)
+peak after the settling time; ITAE = integral of t |e| of a step clear of the stops. Maxima are aggregated smoothly
 (Kreisselmeier-Steinhauser), so every function has a gradient. The NLP is solved by
 scipy's SLSQP on variables scaled to [0, 1] by their bounds; the road cases run in
 parallel worker processes.
@@ -38,6 +39,7 @@ from .simulate import GAINS
 
 GAIN_UNITS = GAINS
 TIGHT_RTOL, TIGHT_ATOL = 1e-9, 1e-11      # the finite-difference check's tolerances
+PEAK_SCALE = 1e-5                          # [rad] unit of the smooth peak error
 
 
 @dataclass
@@ -71,6 +73,7 @@ class Objective:
     rtol: float = 1e-7
     atol: float = 1e-9
     ks_rho: float = 400.0
+    peak_weight: float = 1.0
     source: str = ""
 
 
@@ -126,7 +129,8 @@ def load_objective(model_path="elevation_axis", objective_path=None) -> Objectiv
                      num(con, "min_damping", 0.05, lo=-1, hi=1, ctx="tune.constraints."),
                      bool(con.get("spool_limit", True)), bool(t.get("dither", False)),
                      num(t, "rtol", 1e-7, lo=1e-12, hi=1e-2), num(t, "atol", 1e-9, lo=1e-14, hi=1e-2),
-                     num(t, "ks_rho", 400.0, lo=1, hi=1e6), where)
+                     num(t, "ks_rho", 400.0, lo=1, hi=1e6), num(t, "peak_weight", 1.0, lo=0),
+                     where)
 
 
 def check_free(free, bounds, where):
@@ -194,15 +198,22 @@ class Evaluator:
         e = r.value("barrel.flange.phi") - r.value("reference.theta_ref")
         out = {"ise": r.quad("ise"), "metrics": metrics.stabilization(r.t, e, ax.settle_s),
                "events": len(r.events)}
+        # Smooth peak of |e| after the settling time, in units of PEAK_SCALE.
+        after = r.t >= r.t[0] + ax.settle_s
+        ea = np.sqrt(e[after] ** 2 + (1e-3 * PEAK_SCALE) ** 2) / PEAK_SCALE
         xmax = ax.values["valve.x_max"]
         xd = r.value("controller.x_d")
         v = np.sqrt(xd**2 + (1e-6 * xmax) ** 2) / xmax
         if grad:
             out["d_ise"] = r.quad_sens("ise")
+            de = r.value_sens("barrel.flange.phi")[after]
+            out["peak"], out["d_peak"] = ks_max(ea, (e[after] / (ea * PEAK_SCALE**2))[:, None] * de,
+                                                self.obj.ks_rho)
             dxd = r.value_sens("controller.x_d")
             out["spool"], out["d_spool"] = ks_max(v, (xd / (v * xmax**2))[:, None] * dxd, self.obj.ks_rho)
         else:
             out["spool"] = ks_max(v, np.zeros((len(v), 1)), self.obj.ks_rho)[0]
+            out["peak"] = ks_max(ea, np.zeros((len(ea), 1)), self.obj.ks_rho)[0]
         return out
 
     def step_case(self, gains: dict, free, grad=True):
@@ -343,11 +354,10 @@ class Tuner:
             return out
         cases, step = self._run_all(gains, grad)
         if self.scale0 is None:
-            self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30))
-        s_c, s_s = self.scale0
+            self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30),
+                           [max(c["peak"], 1e-30) for c in cases])
         ob = self.obj
-        f = sum(c.weight * r["ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
-            + ob.step.weight * step["itae"] / s_s
+        f = self._f(cases, step)
         cons = [ob.overshoot_max - step["overshoot"], zeta - ob.min_damping]
         if ob.spool_limit:
             cons += [1.0 - r["spool"] for r in cases]
@@ -355,7 +365,9 @@ class Tuner:
                "zeta": zeta, "zeta_hz": fz, "zero_modes": zero}
         if grad:
             J = self.hi - self.lo                       # d gain / d z
-            df = sum(c.weight * r["d_ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
+            s_c, s_s, s_p = self.scale0
+            df = sum(c.weight * (r["d_ise"] / s + ob.peak_weight * r["d_peak"] / sp)
+                     for c, r, s, sp in zip(ob.cases, cases, s_c, s_p)) \
                 + ob.step.weight * step["d_itae"] / s_s
             dc = [-step["d_overshoot"], dzeta]
             if ob.spool_limit:
@@ -367,32 +379,46 @@ class Tuner:
             self._cache[(key[0], False)] = out
         return out
 
-    def objective_only(self, z, tight=False) -> float:
-        """The objective without gradients (normalised by the start point's values)."""
-        cases, step = self._run_all(self.gains(z), False, tight)
-        s_c, s_s = self.scale0
+    def _f(self, cases, step) -> float:
+        """sum_c w_c (ISE_c/ISE_c0 + w_peak peak_c/peak_c0) + w_s ITAE/ITAE_0."""
+        s_c, s_s, s_p = self.scale0
         ob = self.obj
-        return sum(c.weight * r["ise"] / s for c, r, s in zip(ob.cases, cases, s_c)) \
+        return sum(c.weight * (r["ise"] / s + ob.peak_weight * r["peak"] / sp)
+                   for c, r, s, sp in zip(ob.cases, cases, s_c, s_p)) \
             + ob.step.weight * step["itae"] / s_s
+
+    def objective_only(self, z, tight=False):
+        """(objective, events per case) without gradients (normalised as evaluate)."""
+        cases, step = self._run_all(self.gains(z), False, tight)
+        return self._f(cases, step), tuple(r["events"] for r in cases)
 
     def gradient_check(self, z, n_dirs=2, h=1e-3, seed=0):
         """Directional derivatives of the objective (from the sensitivities at the
         tuning tolerances) against central differences of the objective computed at
-        tight tolerances (rtol 1e-9), so the differences are not integration noise."""
+        tight tolerances (rtol 1e-9), so the differences are not integration noise. A
+        difference is only compared where both points have the same number of events in
+        every case (the objective has kinks where a short slip appears or vanishes); the
+        step is cut tenfold until they do."""
         rng = np.random.default_rng(seed)
         base = self.evaluate(z, True)
-        errs = []
+        errs, steps = [], []
         for _ in range(n_dirs):
             d = rng.normal(size=len(z))
             d /= np.linalg.norm(d)
-            zp, zm = np.clip(z + h * d, 0, 1), np.clip(z - h * d, 0, 1)
+            for hh in (h, h / 10, h / 100):
+                zp, zm = np.clip(z + hh * d, 0, 1), np.clip(z - hh * d, 0, 1)
+                (fp, ep), (fm, em) = self.objective_only(zp, True), self.objective_only(zm, True)
+                if ep == em:
+                    break
             u = (zp - zm) / np.linalg.norm(zp - zm)
-            fd = (self.objective_only(zp, True) - self.objective_only(zm, True)) / np.linalg.norm(zp - zm)
+            fd = (fp - fm) / np.linalg.norm(zp - zm)
             an = base["df"] @ u
             errs.append(abs(fd - an) / max(abs(fd), abs(an), 1e-300))
-        return {"max_rel_err": float(max(errs)), "directions": n_dirs, "step": h,
+            steps.append(hh if ep == em else None)
+        return {"max_rel_err": float(max(errs)), "directions": n_dirs, "steps": steps,
                 "method": "objective along random directions: sensitivities vs central "
-                          f"differences at rtol {TIGHT_RTOL:g}"}
+                          f"differences at rtol {TIGHT_RTOL:g}, at equal event counts "
+                          "(steps: the step used, None if the counts never matched)"}
 
 
 def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0.05):
@@ -447,7 +473,7 @@ def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0
             if step >= 0.9 * r:
                 r = min(2 * r, 0.5)
         else:
-            r *= 0.5
+            r = 0.5 * step              # below the rejected step, so the next one differs
         hist.append({"iteration": k, "objective": float(ev["f"]), "violation": viol(ev),
                      "step": step if accepted else 0.0, "radius": r, "accepted": accepted})
         progress(f"iter {k:3d}  objective {ev['f']:.6g}  violation {viol(ev):.3g}  "

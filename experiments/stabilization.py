@@ -55,12 +55,16 @@ def run_case(case: dict) -> dict:
     e = r.value("barrel.flange.phi") - r.value("reference.theta_ref")
     wh = r.value("road.omega")
     sel = r.t >= s["metrics"]["settle_s"]
+    ah = r.value("road.alpha")[sel]
+    # RMS frequency of the hull rate, sqrt(<alpha^2> / <omega^2>) / 2 pi: where the disturbance is
+    f_rms = math.sqrt(np.mean(ah**2) / max(np.mean(wh[sel] ** 2), 1e-300)) / (2 * math.pi)
     ev_t = np.array([x.t for x in r.events])
     t_peak = float(r.t[sel][np.argmax(np.abs(e[sel]))])
     out = {**{k: v for k, v in case.items() if k != "overrides"},
            "overrides": case.get("overrides") or {},
            "amplitude_m": s["road"].get("amplitude_m"),
            "peak_hull_rate_rad_s": float(np.max(np.abs(wh))),
+           "hull_rate_rms_freq_hz": f_rms,
            "metrics": s["metrics"], "metrics_no_dff": s.get("metrics_no_dff"),
            "events": s["events"]["count"], "events_by_kind": s["events"]["by_kind"],
            "t_peak_s": t_peak,
@@ -216,8 +220,8 @@ def markdown(thesis, diag, isos, duration, wall):
         f"{max(abs(dd['metrics']['rms_mrad'] / r['metrics']['rms_mrad'] - 1) for r, dd in zip(thesis, d_tc)):.0%} "
         "without friction.",
         "- **Rough roads are where a stabiliser is really tested.** On ISO 8608 roads the "
-        "hull pitches at several Hz, breaks the barrel free hundreds of times and the "
-        "errors reach the thesis's classes (below).",
+        "hull pitches faster and at higher frequencies, breaks the barrel free hundreds of "
+        "times, and the errors reach and pass the thesis's classes (below).",
         "", "### Diagnostics (explanation only), with DFF: peak / RMS error [urad]", "",
         "| speed | road | as modelled | T_c = 0 | T_c = 0, m_b = 0 | peak to nearest friction event [ms] |",
         "|---|---|---|---|---|---|"]
@@ -253,7 +257,11 @@ def markdown(thesis, diag, isos, duration, wall):
                   f"and {d['metrics_no_dff']['rms_mil']:.3g} mil without (against "
                   f"{r['metrics']['rms_mil']:.3g} and {r['metrics_no_dff']['rms_mil']:.3g} mil "
                   "with it). So friction is not what limits the feed-forward on rough roads: "
-                  "the hull now moves at several Hz, where the thesis's G_ff (3.5), fitted to "
+                  "the hull rate's RMS frequency is now "
+                  f"{min(x['hull_rate_rms_freq_hz'] for x in isos):.1f} to "
+                  f"{max(x['hull_rate_rms_freq_hz'] for x in isos):.1f} Hz (against "
+                  f"{min(x['hull_rate_rms_freq_hz'] for x in thesis):.2f} to "
+                  f"{max(x['hull_rate_rms_freq_hz'] for x in thesis):.2f} Hz on the sines), where the thesis's G_ff (3.5), fitted to "
                   "the thesis's plant, no longer inverts this one (spec section 8: this valve "
                   "model rolls G_u off from about 3.75 Hz, where the thesis's fitted (3.3) has "
                   "a 7.96 Hz pole pair), and the loop's own rejection falls with frequency."]

@@ -417,7 +417,7 @@ def limits_text(n):
     return L + par
 
 
-def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs):
+def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, same=False):
     grp = lambda g: [p for p in pairs if p[0]["group"] == g]
     L = ["# Tuned gains against the thesis's Table 2 gains (issue 6, item 5)", "",
          f"Tuned gains from `{gains_path}`; Table 2 gains from the model file's defaults. Each "
@@ -431,6 +431,9 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs):
          "## Gains", "", "| gain | unit | Table 2 | tuned |", "|---|---|---|---|"]
     for k, u in GAINS.items():
         L.append(f"| {k} | {u or '-'} | {g_thesis[k]:.6g} | {g_tuned[k]:.6g} |")
+    if same:
+        L += ["", f"**The gains file holds the Table 2 gains** (`barrel-ocp tune` keeps its start "
+              "point when SLSQP ends on a worse or infeasible one), so every ratio below is 1."]
     zc = lambda a, b: (f"{a['min_damping']:.3f} / {b['min_damping']:.3f}"
                        if "min_damping" in a and "min_damping" in b else "-")
     L += ["", "## (a) The tuning cases", "",
@@ -517,6 +520,10 @@ def main(argv=None):
     nominal = dict(base.values)
     g_thesis = {k: nominal[f"controller.{k}"] for k in GAINS}
     g_tuned = dict(g_thesis, **tuned_file)
+    same = all(math.isclose(g_tuned[k], g_thesis[k], rel_tol=1e-12, abs_tol=0.0) for k in GAINS)
+    if same:
+        sys.stderr.write(f"warning: {a.gains} holds the Table 2 gains (tune kept its start "
+                         "point?); every ratio will be 1\n")
     out = io.out_dir(a.out)
     t0 = time.perf_counter()
     tasks = build_tasks(a.model, g_thesis, g_tuned, a.duration, nominal,
@@ -540,7 +547,7 @@ def main(argv=None):
             for tag, g in (("thesis", g_thesis), ("tuned", g_tuned)):
                 lim[tag][f"diag_damping:{dtag}"] = cld.min_damping(g)[0]
     wall = time.perf_counter() - t0
-    md = markdown(main_pairs, g_thesis, g_tuned, a.gains, a.duration, lim, wall, a.jobs)
+    md = markdown(main_pairs, g_thesis, g_tuned, a.gains, a.duration, lim, wall, a.jobs, same)
     (out / "tuning.md").write_text(md, encoding="utf-8")
     figure(out / "tuning.png", main_pairs)
     strip = lambda r: {k: v for k, v in r.items() if k != "analysis"}

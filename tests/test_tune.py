@@ -89,6 +89,8 @@ def test_objective_gradient_through_events_against_central_differences(short_pro
         assert rp["events"] == rm["events"] == r["events"]
         fd = (rp["ise"] - rm["ise"]) / (2 * h)
         assert r["d_ise"][i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * abs(r["ise"]))
+        fd_peak = (rp["peak"] - rm["peak"]) / (2 * h)
+        assert r["d_peak"][i] == pytest.approx(fd_peak, rel=1e-2, abs=1e-4 * abs(r["peak"]))
 
 
 def test_step_gradient_against_central_differences(short_problem):
