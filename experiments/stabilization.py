@@ -1,6 +1,6 @@
 """Stabilisation on the road (thesis Chapter 4, Figs. 50-59; spec sections 2 and 8).
 
-    python experiments/stabilization.py            # about 10 min on 2 cores (ISO runs dominate)
+    python experiments/stabilization.py            # 6-15 min on 2 cores (the ISO runs dominate)
     python experiments/stabilization.py --no-iso   # the thesis's road cases only, ~20 s
 
 Runs, each with and without disturbance feed-forward (Table 2 gains, dither on):

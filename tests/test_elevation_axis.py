@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from barrel_ocp.errors import InputError
 import scipy.io
 
 from barrel_ocp.cli import main
@@ -135,13 +137,12 @@ def test_bump_drives_the_barrel_into_the_lower_stop():
     _check_inside(ax, res)
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: spec 7a puts theta_r(0) = -theta_h(0) even "
-                   "when that is beyond a stop (here -10.9 deg < -10 deg); the first event then "
-                   "snaps theta_r to the stop")
-def test_initial_state_inside_the_stops_on_a_steep_sine():
+def test_initial_state_beyond_a_stop_is_refused():
+    """Spec 7a puts theta_r(0) = -theta_h(0); on a road pitching the hull by more than a
+    stop at t = 0 (here 10.9 deg against the -10 deg stop) no on-target start exists."""
     ax = ElevationAxis(road="sine:3:100")          # peak slope 0.19 rad, at s = 0
-    res = ax.run(0.1, {"road.speed": 40 / 3.6})
-    _check_inside(ax, res)
+    with pytest.raises(InputError, match="beyond the stops"):
+        ax.run(0.1, {"road.speed": 40 / 3.6})
 
 
 # ------------------------------------------------------------------ CLI
@@ -288,9 +289,6 @@ def test_cli_refuses_missing_model_file(tmp_path):
     _assert_refused(code, out, err, "not found")
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: check_geometry names every parameter "
-                   "'crank.<name>', so a too short stroke is reported as crank.L_s, not "
-                   "cylinder.L_s (and the stops as crank.theta_min/max, not joint.*)")
 def test_geometry_message_names_the_model_file_parameter(tmp_path):
     path = model_with(tmp_path, "cylinder", "L_s", "0.05")
     code, out, err = cli(["simulate", "--speed", "40", "--duration", "1", "--settle", "0.5",

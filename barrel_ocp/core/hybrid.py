@@ -3,8 +3,9 @@ loop at events, and forward sensitivities that stay correct through events.
 
 How a run goes, on a uniform output grid of spacing `dt`:
 
-1. From a grid point, one compiled CVODES call integrates a chunk of `chunk` intervals in
-   the current mode (states scaled by their nominal values).
+1. From a grid point, one compiled CVODES call integrates a chunk of up to `chunk`
+   intervals in the current mode (states scaled by their nominal values); after an
+   event chunks restart at a tenth of that and double while no event comes.
 2. Every guard of the mode is evaluated on the chunk's points, with its time derivative;
    an interval holds a crossing when a guard changes sign from >= 0 to < 0, or when the
    cubic Hermite interpolant of the guard dips below zero between two positive values.
@@ -530,7 +531,9 @@ class _Run:
         if S is not None:
             SS[0] = S
         k, t_cur, on_grid = 0, tg[0], True
-        M = min(hi.chunk, nt - 1)
+        M_max = min(hi.chunk, nt - 1)
+        M_min = max(1, min(M_max, hi.chunk // 10))
+        M = M_max
         fallback_until = 0
         while k < nt - 1:
             if on_grid and k and self.u.shape[1] and np.any(self.u[k] != self.u[k - 1]):
@@ -578,7 +581,10 @@ class _Run:
                     x, t_cur = X[k].copy(), tg[k]
                     if self.progress is not None:
                         self.progress(t_cur)
-                if hit is None or hit[1] == "step":
+                if hit is None:
+                    M = min(2 * M, M_max)   # no event: lengthen the chunks again
+                    continue
+                if hit[1] == "step":
                     continue        # a step: the entry check at the loop's top handles it
             # Advance over one interval [t_cur, tg[k+1]] with event checking.
             tb, ua = tg[k + 1], self.u[k]
@@ -600,6 +606,7 @@ class _Run:
                 X[k], mode_idx[k] = x, mode_index()
                 continue
             te, xm, j = ev
+            M = M_min       # events come in clusters: short chunks waste less after one
             if S is not None:
                 xm, Sm = self.part(fn, t_cur, x, te, ua, S)
             else:

@@ -166,7 +166,11 @@ class ElevationAxis:
             check_geometry(v["crank.a"], v["crank.r"], v["crank.alpha_10"], v["crank.y_c"],
                            v["cylinder.L_s"], v["joint.theta_min"], v["joint.theta_max"])
         except InputError as e:
-            raise InputError(f"{where}: {e}") from None
+            msg = str(e)   # check_geometry names everything crank.*; use the owners' names
+            for old, new in (("crank.L_s", "cylinder.L_s"), ("crank.theta_min", "joint.theta_min"),
+                             ("crank.theta_max", "joint.theta_max")):
+                msg = msg.replace(old, new)
+            raise InputError(f"{where}: {msg}") from None
 
     def param_vector(self, overrides=None) -> np.ndarray:
         vals = dict(self.values)
@@ -227,6 +231,12 @@ class ElevationAxis:
     def run(self, duration, overrides=None, sens=None, progress=None):
         p = self.param_vector(overrides)
         x0 = self.initial_state(p)
+        th0 = x0[self.system.state_names.index("joint.theta_r")]
+        lo, hi = (p[self.system.param_names.index(n)] for n in ("joint.theta_min", "joint.theta_max"))
+        if not lo <= th0 <= hi:
+            raise InputError(f"the road pitches the hull by {-th0:.4g} rad at t = 0, so the barrel "
+                             f"cannot start on target: theta_r(0) = {th0:.4g} rad is beyond the stops "
+                             f"[{lo:.4g}, {hi:.4g}] rad; use a gentler road or start point")
         x0s = self.initial_state_sens(p, sens) if sens else None
         return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s,
                                    progress=progress)

@@ -321,11 +321,14 @@ def main(argv=None):
         f"{info['casadi']}, scipy {info['scipy']}")
 
     say("ours (default tolerances) ...")
-    ax, res, base = ours("ours, default (rtol 1e-7, atol 1e-9)", D, a.repeats)
+    ax, res, base = ours("ours, default", D, a.repeats)
+    base["label"] = f"ours, default (rtol {base['rtol']:g}, atol {base['atol']:g})"
     say("ours, tight reference (rtol 1e-10, atol 1e-12) ...")
     _, _, tight = ours("ours, tight (rtol 1e-10, atol 1e-12)", D, 1, rtol=1e-10, atol=1e-12)
     variants = []
-    for rt, at in ((1e-5, 1e-7), (1e-6, 1e-8), (1e-8, 1e-10)):
+    for rt, at in ((1e-5, 1e-7), (1e-6, 1e-8), (1e-7, 1e-9), (1e-8, 1e-10)):
+        if (rt, at) == (base["rtol"], base["atol"]):
+            continue
         say(f"ours, rtol {rt:g} ...")
         variants.append(ours(f"ours, rtol {rt:g}, atol {at:g}", D, a.repeats, rtol=rt, atol=at)[2])
     say("ours, chunk 20 ...")
