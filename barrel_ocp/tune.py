@@ -392,7 +392,7 @@ class Tuner:
         cases, step = self._run_all(self.gains(z), False, tight)
         return self._f(cases, step), tuple(r["events"] for r in cases)
 
-    def gradient_check(self, z, n_dirs=2, h=1e-3, seed=0):
+    def gradient_check(self, z, n_dirs=2, h=1e-4, seed=0):
         """Directional derivatives of the objective (from the sensitivities at the
         tuning tolerances) against central differences of the objective computed at
         tight tolerances (rtol 1e-9), so the differences are not integration noise. A

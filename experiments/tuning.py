@@ -58,13 +58,16 @@ CHANGE = 0.20
 FOCUS = ("C", 40)
 #: Diagnostics on the focus case: one limit removed at a time (explanation only).
 DIAG_LABELS = {"T_c = 0": "Coulomb friction off",
+               "mode damped": "hydraulic mode damped: cross-port leakage C_leak = 3e-12 m^3/(s Pa)",
                "valve 4x faster": "valve K x4, T / 4 (both spool poles 4x faster)",
                "gyros 300 Hz": "both gyros wn x10 (300 Hz)"}
+C_LEAK_DIAG = 3e-12                     # m^3/(s Pa): damping 0.18 (Table 2 gains)
 
 
 def diag_overrides(v: dict) -> dict:
     """{diagnostic: parameter overrides} from the nominal values `v`."""
     return {"T_c = 0": {"joint.T_c": 0.0},
+            "mode damped": {"cylinder.C_leak": C_LEAK_DIAG},
             "valve 4x faster": {"valve.K": 4 * v["valve.K"], "valve.T": v["valve.T"] / 4},
             "gyros 300 Hz": {"gyro_barrel.wn": 10 * v["gyro_barrel.wn"],
                              "gyro_hull.wn": 10 * v["gyro_hull.wn"]}}
@@ -111,11 +114,18 @@ def median_frequency(f, P):
     return float(np.interp(0.5 * c[-1], c, f))
 
 
+def damping(axis, gains):
+    """(damping, frequency [Hz]) of the least-damped pole of the axis's linearised closed
+    loop (barrel_ocp.linear: static operating point, Coulomb friction off) with `gains`."""
+    from barrel_ocp.linear import closed_loop_damping_of
+    r = closed_loop_damping_of(axis, {f"controller.{k}": v for k, v in gains.items()})
+    return r["min_damping"], r["least_damped_hz"]
+
+
 # ----------------------------------------------------------------------------- runs
 def run_case(task: dict) -> dict:
     """One closed-loop road run with one gain set (a worker process)."""
     from barrel_ocp.systems.elevation_axis import ElevationAxis
-    from barrel_ocp.tune import ClosedLoop
 
     t0 = time.perf_counter()
     ov = {f"controller.{k}": v for k, v in task["gains"].items()}
@@ -146,8 +156,7 @@ def run_case(task: dict) -> dict:
                max_xd_over_xmax=float(np.max(np.abs(xd[sel])) / v["valve.x_max"]),
                k_s_mm_per_rad_s=v["controller.k_s"] * 1e3, wall_s=s["wall_s"])
     if task.get("linearise"):         # the linearised closed loop (sine-road axes only)
-        z, fz, _, _ = ClosedLoop(ax).min_damping(task["gains"])
-        out["min_damping"], out["least_damped_hz"] = z, fz
+        out["min_damping"], out["least_damped_hz"] = damping(ax, task["gains"])
     if task.get("analyse"):
         f, Pe = spectrum(r.t, e, settle)
         fh, Ph = spectrum(r.t, wh, settle)
@@ -368,12 +377,13 @@ def limits_text(n):
            f"{A['max_xd_over_xmax']:.2f} Table 2 (at the limit {pct(B['spool_sat_frac'])} / "
            f"{pct(A['spool_sat_frac'])} of the time).")
     if v4a is not None and v4b is not None:
+        za, zb = A.get("diag_damping:valve 4x faster"), B.get("diag_damping:valve 4x faster")
         txt += (f" A spool four times faster (diagnostic) changes the RMS error by {sg(v4a)} "
                 f"with the Table 2 gains and by {sg(v4b)} with the tuned gains"
-                + (f" (which were tuned for the real valve: with the faster spool their "
-                   f"least-damped pole has damping {B['diag_damping:valve 4x faster']:.3f})"
-                   if v4b > v4a and B.get("diag_damping:valve 4x faster") is not None else "")
-                + ".")
+                + (f", but with these gains it leaves the linearised loop unstable (least "
+                   f"damping {za:.3f} / {zb:.3f}): the spool's lag is part of what keeps the "
+                   "hydraulic mode stable, so the bandwidth could only be used with other gains "
+                   "and more damping." if za is not None and min(za, zb) < 0 else "."))
     par.append(txt)
     w2, w5 = B["reversal_windows"][2.0], B["reversal_windows"][5.0]
     a2 = A["reversal_windows"][2.0]
@@ -403,8 +413,12 @@ def limits_text(n):
            f"(Table 2: {pct(A['e_frac_above_20hz'])}) lies above 20 Hz, where their lag passes "
            f"{-gyro_response(20.0, n['gyro_wn'], n['gyro_zeta'])[1]:.0f} deg.")
     if ga is not None and gb is not None:
+        za, zb = A.get("diag_damping:gyros 300 Hz"), B.get("diag_damping:gyros 300 Hz")
         txt += (f" With 300 Hz gyros (diagnostic) the RMS error changes by {sg(gb)} (tuned) "
-                f"and {sg(ga)} (Table 2).")
+                f"and {sg(ga)} (Table 2)"
+                + (f"; their linearised loop is then unstable (least damping {za:.3f} / "
+                   f"{zb:.3f}): the gyros' lag, too, helps keep the hydraulic mode stable "
+                   "with these gains." if za is not None and min(za, zb) < 0 else "."))
     par.append(txt)
     par.append(
         f"- **The hydraulic mode's damping.** The least-damped pole of the linearised closed "
@@ -413,7 +427,13 @@ def limits_text(n):
         f"tuned ones. The error spectrum peaks at {A['e_peak_psd_hz']:.1f} Hz (Table 2) and "
         f"{B['e_peak_psd_hz']:.1f} Hz (tuned); {pct(A['e_frac_near_mode'])} (Table 2) and "
         f"{pct(B['e_frac_near_mode'])} (tuned) of the error power lies within -20/+25 % of "
-        f"the least-damped pole's frequency.")
+        f"the least-damped pole's frequency."
+        + (f" Damping the mode with a small cross-port leakage (diagnostic: C_leak = "
+           f"{C_LEAK_DIAG:g} m^3/(s Pa), {n['leak_l_min']:.2f} l/min at the static load; least "
+           f"damping {A['diag_damping:mode damped']:.3f} / {B['diag_damping:mode damped']:.3f}) "
+           f"changes the RMS error by {sg(chg(A, 'mode damped'))} (Table 2) and "
+           f"{sg(chg(B, 'mode damped'))} (tuned)." if chg(A, "mode damped") is not None
+           and chg(B, "mode damped") is not None else ""))
     return L + par
 
 
@@ -449,6 +469,14 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
           "changed model; 'min damping' is the least-damped pole of the linearised closed loop "
           "of the changed model).", ""]
     L += table(grp("robust"), [("min damping T2 / tuned", zc)])
+    unst = [(a["name"], tag) for a, b in grp("robust") for tag, r in (("Table 2", a), ("tuned", b))
+            if r.get("min_damping", 1.0) < 0]
+    if unst:
+        L += ["", "The linearised closed loop is unstable (least-damped pole with negative "
+              "damping) for: " + "; ".join(f"{n} with the {t} gains" for n, t in unst)
+              + ". In the nonlinear runs the hydraulic mode then grows until friction, the "
+              "orifice and the valve limits bound it, so the error of those runs depends on "
+              "the run length."]
     if lim is not None:
         L += [""] + limits_text(lim)
     ok = [p for p in grp("tuning") if "error" not in p[0] and "error" not in p[1]]
@@ -511,7 +539,6 @@ def main(argv=None):
         return 2
     try:
         from barrel_ocp.systems.elevation_axis import ElevationAxis
-        from barrel_ocp.tune import ClosedLoop
         tuned_file = {k.split(".", 1)[1]: v for k, v in read_gains(a.gains).items()}
         base = ElevationAxis(a.model, road="sine")
     except InputError as e:
@@ -536,16 +563,18 @@ def main(argv=None):
     focus = next((p for p in pairs if p[0]["key"] == f"iso_{FOCUS[0]}_{FOCUS[1]}"), None)
     lim = None
     if focus and "error" not in focus[0] and "error" not in focus[1]:
-        cl = ClosedLoop(base)
-        lin = {tag: cl.min_damping(g)[:2] for tag, g in (("thesis", g_thesis), ("tuned", g_tuned))}
+        lin = {tag: damping(base, g) for tag, g in (("thesis", g_thesis), ("tuned", g_tuned))}
         lim = limits(focus, diag, nominal, lin)
         lim.update(K=nominal["valve.K"], T=nominal["valve.T"], T_c=nominal["joint.T_c"],
                    gyro_zeta=nominal["gyro_barrel.zeta"], gyro_wn=nominal["gyro_barrel.wn"])
+        x0 = base.initial_state(base.param_vector())
+        sn = base.system.state_names
+        p_load = x0[sn.index("cylinder.p_a")] - x0[sn.index("cylinder.p_b")]
+        lim["leak_l_min"] = C_LEAK_DIAG * abs(p_load) * 6e4
         for dtag in diag:                 # the diagnostic models' linearised loops
-            cld = ClosedLoop(ElevationAxis(a.model, road="sine",
-                                           overrides=diag_overrides(nominal)[dtag]))
+            axd = ElevationAxis(a.model, road="sine", overrides=diag_overrides(nominal)[dtag])
             for tag, g in (("thesis", g_thesis), ("tuned", g_tuned)):
-                lim[tag][f"diag_damping:{dtag}"] = cld.min_damping(g)[0]
+                lim[tag][f"diag_damping:{dtag}"] = damping(axd, g)[0]
     wall = time.perf_counter() - t0
     md = markdown(main_pairs, g_thesis, g_tuned, a.gains, a.duration, lim, wall, a.jobs, same)
     (out / "tuning.md").write_text(md, encoding="utf-8")
