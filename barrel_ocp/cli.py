@@ -98,6 +98,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         sys.stderr.write("barrel-ocp: interrupted\n")
         return 130
+    except BrokenPipeError:          # stdout closed early (e.g. piped into head)
+        sys.stderr.close()
+        return 0
     return 0
 
 

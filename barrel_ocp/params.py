@@ -85,9 +85,13 @@ def convert(value, unit: str, to_unit: str, where: str) -> float:
 
 
 def shipped(name: str) -> Path:
-    """Path of a model file shipped with the package (e.g. 'elevation_axis')."""
-    p = resources.files("barrel_ocp.models").joinpath(f"{name}.toml")
-    return Path(str(p))
+    """Path of a model file shipped with the package (e.g. 'elevation_axis'): installed as
+    barrel_ocp.models, or the top-level models/ of a source tree run in place."""
+    try:
+        base = resources.files("barrel_ocp.models")
+    except ModuleNotFoundError:
+        base = Path(__file__).resolve().parent.parent / "models"
+    return Path(str(base.joinpath(f"{name}.toml")))
 
 
 def load_model(path) -> ModelFile:
