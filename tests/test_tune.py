@@ -103,7 +103,8 @@ def test_step_gradient_against_central_differences(short_problem):
         gp[k] += h
         gm[k] -= h
         fd = (ev.step_case(gp, free, False)["itae"] - ev.step_case(gm, free, False)["itae"]) / (2 * h)
-        assert r["d_itae"][i] == pytest.approx(fd, rel=1e-3)
+        # relative to the gradient's size: a component near zero is compared absolutely
+        assert r["d_itae"][i] == pytest.approx(fd, rel=1e-3, abs=1e-3 * np.max(np.abs(r["d_itae"])))
 
 
 def test_damping_gradient_against_finite_differences(short_problem):
