@@ -797,7 +797,7 @@ def identify(record: vd.ValveRecord, *, windows: str = "auto", window_s: float =
             say(f"  amplitude {amp:g} mm ({len(gi)} windows): K = {g.K:.4g}, T = {g.T:.4g}")
     ident_s = _time.perf_counter() - t1
     usable_pos = {id(w): i for i, w in enumerate(ident.windows)}
-    fit_set, check_set = set(fit_idx), set(check_idx)
+    fit_set = set(fit_idx)
     rows = []
     for w in wins:
         i = usable_pos.get(id(w))

@@ -24,7 +24,6 @@ import math
 import multiprocessing as mp
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -37,7 +36,6 @@ from .errors import InputError, NumericalError
 from .params import load_model
 from .simulate import GAINS
 
-GAIN_UNITS = GAINS
 TIGHT_RTOL, TIGHT_ATOL = 1e-9, 1e-11      # the finite-difference check's tolerances
 PEAK_SCALE = 1e-5                          # [rad] unit of the smooth peak error
 

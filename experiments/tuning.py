@@ -1,7 +1,7 @@
 """Thesis (Table 2) gains against the gains of `barrel-ocp tune` (issue 6, item 5).
 
     barrel-ocp tune                      # writes out/tune/gains.toml (a few minutes)
-    python experiments/tuning.py         # about 10-20 min on 2 cores (ISO runs dominate)
+    python experiments/tuning.py         # about 9 min on 2 idle cores (ISO runs dominate)
     python experiments/tuning.py --gains FILE --no-diagnostics
 
 Both gain sets, dither on (as `simulate` runs it), 20 s runs, metrics after the model's
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -316,6 +315,7 @@ def limits(focus, diag, nominal, lin):
              "gyro_phase_at_f3_deg": gyro_response(f3, wn, zg)[1],
              "min_damping": z, "least_damped_hz": fz,
              "e_frac_near_mode": band_fraction(f, P, 0.8 * fz, 1.25 * fz),
+             "wh_frac_near_mode": band_fraction(fh, Ph, 0.8 * fz, 1.25 * fz),
              "e_frac_above_20hz": band_fraction(f, P, 20.0, f[-1] + 1),
              "spool_sat_frac": r["spool_sat_frac"], "orifice_sat_frac": r["orifice_sat_frac"],
              "max_xd_over_xmax": r["max_xd_over_xmax"],
@@ -372,8 +372,8 @@ def limits_text(n):
            f"{pct(A['e_frac_above_f3'])}). At the error's median frequency "
            f"({B['e_median_hz']:.1f} Hz tuned, {A['e_median_hz']:.1f} Hz Table 2) the spool alone "
            f"lags by {-B['valve_phase_at_e_median_deg']:.0f} deg (Table 2: "
-           f"{-A['valve_phase_at_e_median_deg']:.0f} deg). The spool demand is not what "
-           f"saturates: max |x_d| / x_max = {B['max_xd_over_xmax']:.2f} tuned, "
+           f"{-A['valve_phase_at_e_median_deg']:.0f} deg). The spool demand does not "
+           f"saturate: max |x_d| / x_max = {B['max_xd_over_xmax']:.2f} tuned, "
            f"{A['max_xd_over_xmax']:.2f} Table 2 (at the limit {pct(B['spool_sat_frac'])} / "
            f"{pct(A['spool_sat_frac'])} of the time).")
     if v4a is not None and v4b is not None:
@@ -388,21 +388,22 @@ def limits_text(n):
     w2, w5 = B["reversal_windows"][2.0], B["reversal_windows"][5.0]
     a2 = A["reversal_windows"][2.0]
     fa, fb = chg(A, "T_c = 0"), chg(B, "T_c = 0")
+    conc = w2["sq_err_frac"] / w2["time_frac"] if w2["time_frac"] > 0 else float("nan")
     txt = (f"- **Coulomb friction at the reversals.** The barrel's rate relative to the hull "
            f"reverses {B['reversals_per_s']:.0f} times a second (Table 2: "
            f"{A['reversals_per_s']:.0f}); each reversal flips the {n['T_c']:g} N m friction "
            f"torque. Within +-2 ms of a reversal lies {pct(w2['sq_err_frac'])} of the tuned "
-           f"loop's squared error, in {pct(w2['time_frac'])} of the time (+-5 ms: "
-           f"{pct(w5['sq_err_frac'])} in {pct(w5['time_frac'])}; Table 2, +-2 ms: "
-           f"{pct(a2['sq_err_frac'])} in {pct(a2['time_frac'])}): "
-           + ("the error is concentrated at the reversals."
-              if w2["sq_err_frac"] > 1.25 * w2["time_frac"] else
-              "the error is no larger at the reversals than between them."))
+           f"loop's squared error, in {pct(w2['time_frac'])} of the time, {conc:.2f} times its "
+           f"share of the time (+-5 ms: {pct(w5['sq_err_frac'])} in {pct(w5['time_frac'])}; "
+           f"Table 2, +-2 ms: {pct(a2['sq_err_frac'])} in {pct(a2['time_frac'])}).")
     if fa is not None and fb is not None:
         small = max(abs(fa), abs(fb)) < 0.1
         txt += (f" Without Coulomb friction (diagnostic) the RMS error changes by {sg(fb)} "
                 f"(tuned) and {sg(fa)} (Table 2)"
-                + (", so on this road friction is not what limits it." if small else
+                + ((", so on this road friction is not what limits it"
+                    + (": the reversals mark where the error is large (the relative rate "
+                       "reverses with the hull motion), but the friction torque is not what "
+                       "makes it." if conc > 1.1 else ".")) if small else
                    ", so friction is a substantial part of it."))
     par.append(txt)
     ga, gb = chg(A, "gyros 300 Hz"), chg(B, "gyros 300 Hz")
@@ -424,10 +425,12 @@ def limits_text(n):
         f"- **The hydraulic mode's damping.** The least-damped pole of the linearised closed "
         f"loop has damping {A['min_damping']:.3f} at {A['least_damped_hz']:.1f} Hz with the "
         f"Table 2 gains and {B['min_damping']:.3f} at {B['least_damped_hz']:.1f} Hz with the "
-        f"tuned ones. The error spectrum peaks at {A['e_peak_psd_hz']:.1f} Hz (Table 2) and "
-        f"{B['e_peak_psd_hz']:.1f} Hz (tuned); {pct(A['e_frac_near_mode'])} (Table 2) and "
-        f"{pct(B['e_frac_near_mode'])} (tuned) of the error power lies within -20/+25 % of "
-        f"the least-damped pole's frequency."
+        f"tuned ones. Within -20/+25 % of that pole's frequency lies {pct(A['e_frac_near_mode'])} "
+        f"(Table 2) and {pct(B['e_frac_near_mode'])} (tuned) of the error power, against "
+        f"{pct(A['wh_frac_near_mode'])} and {pct(B['wh_frac_near_mode'])} of the hull-rate "
+        f"power in the same bands"
+        + (", so the lightly damped mode amplifies the road there." if
+           A["e_frac_near_mode"] > 1.2 * A["wh_frac_near_mode"] else ".")
         + (f" Damping the mode with a small cross-port leakage (diagnostic: C_leak = "
            f"{C_LEAK_DIAG:g} m^3/(s Pa), {n['leak_l_min']:.2f} l/min at the static load; least "
            f"damping {A['diag_damping:mode damped']:.3f} / {B['diag_damping:mode damped']:.3f}) "
@@ -437,7 +440,21 @@ def limits_text(n):
     return L + par
 
 
-def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, same=False):
+def tuner_note(model, duration):
+    """How the tuner's own runs of these cases differ from the runs here."""
+    try:
+        from barrel_ocp.tune import load_objective
+        ob = load_objective(model)
+    except Exception:                 # the note is a courtesy; the table does not need it
+        return ""
+    durs = sorted({c.duration_s for c in ob.cases})
+    return (f"(The tuner runs them for {' / '.join(f'{d:g}' for d in durs)} s "
+            f"{'with' if ob.dither else 'without'} dither; here each runs {duration:g} s with "
+            "dither.)")
+
+
+def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, same=False,
+             model="elevation_axis"):
     grp = lambda g: [p for p in pairs if p[0]["group"] == g]
     L = ["# Tuned gains against the thesis's Table 2 gains (issue 6, item 5)", "",
          f"Tuned gains from `{gains_path}`; Table 2 gains from the model file's defaults. Each "
@@ -452,14 +469,13 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
     for k, u in GAINS.items():
         L.append(f"| {k} | {u or '-'} | {g_thesis[k]:.6g} | {g_tuned[k]:.6g} |")
     if same:
-        L += ["", f"**The gains file holds the Table 2 gains** (`barrel-ocp tune` keeps its start "
+        L += ["", "**The gains file holds the Table 2 gains** (`barrel-ocp tune` keeps its start "
               "point when SLSQP ends on a worse or infeasible one), so every ratio below is 1."]
     zc = lambda a, b: (f"{a['min_damping']:.3f} / {b['min_damping']:.3f}"
                        if "min_damping" in a and "min_damping" in b else "-")
     L += ["", "## (a) The tuning cases", "",
           "Appendix 3 sine road (0.1 m over 100 m, point-contact hull) and the sines whose "
-          "amplitude gives the thesis's quoted peak hull rates. (The tuner itself runs the "
-          "40 km/h cases for 11 s and without dither; here all run 20 s with dither.)", ""]
+          "amplitude gives the thesis's quoted peak hull rates. " + tuner_note(model, duration), ""]
     L += table(grp("tuning"), [("min damping T2 / tuned", zc)])
     L += ["", "## (b) Cases not used for tuning: ISO 8608 roads", "",
           f"Seed {ISO_SEED}, rigid hull (4.6 m contact length); one realisation each.", ""]
@@ -487,6 +503,13 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
               f"(acceptance: at most 1/3, {'met' if worst <= 1 / 3 + 1e-12 else 'NOT met'}). "
               "Least-damped closed-loop pole with the tuned gains: "
               f"{ok[0][1].get('min_damping', float('nan')):.3f} (acceptance: at least 0.05)."]
+        bad = [(a, b) for a, b in ok if b["metrics"]["peak_mrad"] > a["metrics"]["peak_mrad"] / 3]
+        if bad:
+            L[-1] += (" Peak ratio above 1/3: " + "; ".join(
+                f"{a['name']} (peak {b['metrics']['peak_mrad'] / a['metrics']['peak_mrad']:.2f}, "
+                f"RMS {b['metrics']['rms_mrad'] / a['metrics']['rms_mrad']:.2f})" for a, b in bad)
+                + ". The tuner minimises the integral of the squared error (and runs without "
+                "dither, the 40 km/h cases for 11 s); the peak is a different figure of merit.")
     L += ["", "Figure: `tuning.png` (peak and RMS errors, both gain sets, log scale).", ""]
     return "\n".join(L)
 
@@ -576,7 +599,8 @@ def main(argv=None):
             for tag, g in (("thesis", g_thesis), ("tuned", g_tuned)):
                 lim[tag][f"diag_damping:{dtag}"] = damping(axd, g)[0]
     wall = time.perf_counter() - t0
-    md = markdown(main_pairs, g_thesis, g_tuned, a.gains, a.duration, lim, wall, a.jobs, same)
+    md = markdown(main_pairs, g_thesis, g_tuned, a.gains, a.duration, lim, wall, a.jobs, same,
+                  a.model)
     (out / "tuning.md").write_text(md, encoding="utf-8")
     figure(out / "tuning.png", main_pairs)
     strip = lambda r: {k: v for k, v in r.items() if k != "analysis"}

@@ -280,7 +280,7 @@ def main(argv=None):
         "- `fig36_model_vs_experiment.png`: model against measurement per window, Fig. 36",
         "- `amplitude.png`: K and T per amplitude",
         "",
-        f"Reproduce: `python experiments/valve_identification.py` (this file), "
+        "Reproduce: `python experiments/valve_identification.py` (this file), "
         "`python experiments/benchmarks/identify.py` (timings only).",
         "",
     ]

@@ -14,7 +14,7 @@ from barrel_ocp.components.controller import (
 )
 from barrel_ocp.components.mechanics import MotionSource, sine_rate
 from barrel_ocp.components.sensors import AngleSensor, Gyro, LoadPressure, gyro_initial_state
-from barrel_ocp.core import (HYDRAULIC, ROTATIONAL, SIGNAL, Fragment, HybridIntegrator,
+from barrel_ocp.core import (HYDRAULIC, SIGNAL, Fragment, HybridIntegrator,
                              assemble, time)
 from barrel_ocp.errors import InputError, ModelError
 from barrel_ocp.lti import freqresp_ss, tf_eval

@@ -313,7 +313,7 @@ def test_structurally_singular_system_is_reported():
     top = Fragment("top")
     x = top.state("x")
     y = top.algebraic("y")
-    z = top.algebraic("z")
+    top.algebraic("z")
     top.equation(top.der(x) + x - y)
     top.equation(y - 3 * x)
     top.equation(2 * y - 6 * x + top.der(x))    # as many equations as unknowns, but z

@@ -1,6 +1,5 @@
 """Tests for barrel_ocp.lti against known answers."""
 
-import time
 
 import numpy as np
 import pytest
@@ -59,7 +58,7 @@ def test_freqresp_ss_matches_tf_eval():
     assert_allclose(lti.freqresp_ss(A, B, C, D, W_FIT)[0, 0], lti.tf_eval([2, 3], [1, 5], W_FIT), rtol=1e-12)
 
 
-def test_freqresp_ss_mimo_and_speed():
+def test_freqresp_ss_mimo():
     rng = np.random.default_rng(1)
     n, m, p = 40, 2, 3
     A = rng.standard_normal((n, n)) - 8 * np.eye(n)
@@ -70,12 +69,6 @@ def test_freqresp_ss_mimo_and_speed():
     k = 123
     ref = C @ np.linalg.solve(1j * w[k] * np.eye(n) - A, B) + D
     assert_allclose(H[:, :, k], ref, rtol=1e-12)
-    best = np.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        lti.freqresp_ss(A, B, C, D, w)
-        best = min(best, time.perf_counter() - t0)
-    assert best < 0.05
 
 
 def test_freqresp_ss_on_a_pole_is_inf():

@@ -91,7 +91,7 @@ def test_reduced_ode_of_the_test_bed_is_the_hand_derived_one():
     assert s.alias, "connected ports must be alias-eliminated"
     assert {"barrel.flange.phi", "hull.flange.w"} <= set(s.alias)
     rng = np.random.default_rng(0)
-    names = s.param_names
+
     for _ in range(5):
         P = case(*rng.uniform(0.1, 2, 4), **{"joint.b": rng.uniform(0.1, 1),
                                               "joint.T_c": rng.uniform(0.1, 2),

@@ -115,7 +115,7 @@ class _ModeFns:
     def __init__(self, hi: "HybridIntegrator", mode: tuple):
         s = hi.system
         self.mm = mm = s.mode_model(mode)
-        nx, nq, npar, nu = hi.nx, hi.nq, len(s.param_names), len(s.input_names)
+        nx, nq = hi.nx, hi.nq
         t, x, p, u = tsym, s.x, s.p, s.u
         quad = [mm.closed(e) for e in hi.quad_exprs]
         f = ca.vertcat(mm.exprs["xdot"], *quad)

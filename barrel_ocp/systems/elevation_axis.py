@@ -20,7 +20,7 @@ from ..components.controller import (CascadeController, Reference, controller_in
 from ..components.crank import SliderCrank, check_geometry, crank_kinematics
 from ..components.cylinder import Cylinder
 from ..components.mechanics import Inertia, TrunnionJoint, Unbalance
-from ..components.road import parse_hull, parse_road, road_source
+from ..components.road import parse_road, road_source
 from ..components.sensors import AngleSensor, Gyro, LoadPressure, gyro_initial_state
 from ..components.valve import ServoValve, orifice_flows, valve_gain
 from ..core import Fragment, HybridIntegrator, assemble

@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
-import math
 import os
 import platform
 import sys
