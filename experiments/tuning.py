@@ -154,6 +154,9 @@ def run_case(task: dict) -> dict:
                orifice_sat_frac=float(np.mean(np.abs(x3[sel]) >= v["valve.va_op"] * (1 - 1e-9))),
                max_xd_over_xmax=float(np.max(np.abs(xd[sel])) / v["valve.x_max"]),
                k_s_mm_per_rad_s=v["controller.k_s"] * 1e3, wall_s=s["wall_s"])
+    es = e[sel]
+    h = len(es) // 2                  # does the error grow over the run?
+    out["rms_growth"] = float(np.sqrt(np.mean(es[h:] ** 2)) / np.sqrt(np.mean(es[:h] ** 2)))
     if task.get("linearise"):         # the linearised closed loop (sine-road axes only)
         out["min_damping"], out["least_damped_hz"] = damping(ax, task["gains"])
     if task.get("analyse"):
@@ -485,14 +488,22 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
           "changed model; 'min damping' is the least-damped pole of the linearised closed loop "
           "of the changed model).", ""]
     L += table(grp("robust"), [("min damping T2 / tuned", zc)])
-    unst = [(a["name"], tag) for a, b in grp("robust") for tag, r in (("Table 2", a), ("tuned", b))
-            if r.get("min_damping", 1.0) < 0]
+    unst = [(a["name"], tag, r) for a, b in grp("robust")
+            for tag, r in (("Table 2", a), ("tuned", b)) if r.get("min_damping", 1.0) < 0]
     if unst:
+        nom = next((p for p in grp("tuning") if p[0]["speed"] == 40
+                    and p[0].get("peak_hull_rate") is None and "rms_growth" in p[0]), None)
+        gr = [r["rms_growth"] for _, _, r in unst if "rms_growth" in r]
         L += ["", "The linearised closed loop is unstable (least-damped pole with negative "
-              "damping) for: " + "; ".join(f"{n} with the {t} gains" for n, t in unst)
-              + ". In the nonlinear runs the hydraulic mode then grows until friction, the "
-              "orifice and the valve limits bound it, so the error of those runs depends on "
-              "the run length."]
+              "damping) for: " + "; ".join(f"{n} with the {t} gains" for n, t, _ in unst) + "."]
+        if gr:
+            L[-1] += (" In those nonlinear runs the RMS error of the second half of the run is "
+                      + ", ".join(f"{x:.2f}" for x in gr) + " times that of the first half"
+                      + (f" (nominal model: {nom[0]['rms_growth']:.2f} / {nom[1]['rms_growth']:.2f})"
+                         if nom else "")
+                      + (": no growing oscillation shows within the run, but the linear "
+                         "stability margin is gone." if max(gr) < 2 else
+                         ": the error grows over the run, so these numbers depend on its length."))
     if lim is not None:
         L += [""] + limits_text(lim)
     ok = [p for p in grp("tuning") if "error" not in p[0] and "error" not in p[1]]
@@ -508,8 +519,8 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
             L[-1] += (" Peak ratio above 1/3: " + "; ".join(
                 f"{a['name']} (peak {b['metrics']['peak_mrad'] / a['metrics']['peak_mrad']:.2f}, "
                 f"RMS {b['metrics']['rms_mrad'] / a['metrics']['rms_mrad']:.2f})" for a, b in bad)
-                + ". The tuner minimises the integral of the squared error (and runs without "
-                "dither, the 40 km/h cases for 11 s); the peak is a different figure of merit.")
+                + ". The tuner minimises the integral of the squared error; the peak is a "
+                "different figure of merit.")
     L += ["", "Figure: `tuning.png` (peak and RMS errors, both gain sets, log scale).", ""]
     return "\n".join(L)
 
