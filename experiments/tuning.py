@@ -375,10 +375,13 @@ def limits_text(n):
            f"{pct(A['e_frac_above_f3'])}). At the error's median frequency "
            f"({B['e_median_hz']:.1f} Hz tuned, {A['e_median_hz']:.1f} Hz Table 2) the spool alone "
            f"lags by {-B['valve_phase_at_e_median_deg']:.0f} deg (Table 2: "
-           f"{-A['valve_phase_at_e_median_deg']:.0f} deg). The spool demand does not "
-           f"saturate: max |x_d| / x_max = {B['max_xd_over_xmax']:.2f} tuned, "
-           f"{A['max_xd_over_xmax']:.2f} Table 2 (at the limit {pct(B['spool_sat_frac'])} / "
-           f"{pct(A['spool_sat_frac'])} of the time).")
+           f"{-A['valve_phase_at_e_median_deg']:.0f} deg). "
+           + ("The spool demand does not saturate" if max(A["spool_sat_frac"], B["spool_sat_frac"]) == 0
+              else "The spool demand saturates only briefly" if max(A["spool_sat_frac"], B["spool_sat_frac"]) < 0.01
+              else "The spool demand saturates")
+           + f": max |x_d| / x_max = {B['max_xd_over_xmax']:.2f} tuned, "
+           f"{A['max_xd_over_xmax']:.2f} Table 2, at the limit {100 * B['spool_sat_frac']:.2g} % / "
+           f"{100 * A['spool_sat_frac']:.2g} % of the time.")
     if v4a is not None and v4b is not None:
         za, zb = A.get("diag_damping:valve 4x faster"), B.get("diag_damping:valve 4x faster")
         txt += (f" A spool four times faster (diagnostic) changes the RMS error by {sg(v4a)} "
