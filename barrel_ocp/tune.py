@@ -32,7 +32,7 @@ import scipy.optimize
 
 from . import metrics
 from .components.road import sine_amplitude_for_peak_hull_rate
-from .errors import InputError, NumericalError
+from .errors import InputError
 from .params import load_model
 from .simulate import GAINS
 
@@ -179,7 +179,6 @@ class Evaluator:
                                                "reference.step_time_s": st.time_s,
                                                "reference.step_rise_s": st.rise_s,
                                                "road.amplitude": 0.0}, **kw)
-        self.lin = Damping(self.road)
 
     def overrides(self, gains: dict) -> dict:
         return {f"controller.{k}": v for k, v in gains.items()}
@@ -295,7 +294,9 @@ class TuneResult:
 class Tuner:
     """Evaluates the tuning problem in parallel worker processes (one Evaluator each)."""
 
-    def __init__(self, model, objective: Objective, start: dict, workers=None, progress=None):
+    def __init__(self, model, objective: Objective, start: dict, axis, workers=None,
+                 progress=None):
+        """`axis`: an ElevationAxis of `model` for the (cheap) linearised damping."""
         self.model, self.obj, self.start = model, objective, dict(start)
         self.free = list(objective.free)
         for k in self.free:
@@ -307,7 +308,7 @@ class Tuner:
         self.progress = progress or (lambda msg: None)
         n = workers or min(os.cpu_count() or 1, len(objective.cases) + 1)
         ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
-        self.local = Evaluator(model, objective)       # linearisation and fallback
+        self.damping = Damping(axis)
         self.pool = ctx.Pool(n, _init_worker, (model, objective)) if n > 1 else None
         if self.pool is None:
             _init_worker(model, objective)
@@ -330,10 +331,7 @@ class Tuner:
     def _run_all(self, gains, grad, tight=False):
         tasks = [("road", i, gains, self.free, grad, tight) for i in range(len(self.obj.cases))]
         tasks.append(("step", 0, gains, self.free, grad, tight))
-        try:
-            res = self.pool.map(_work, tasks) if self.pool else [_work(t) for t in tasks]
-        except NumericalError:
-            raise
+        res = self.pool.map(_work, tasks) if self.pool else [_work(t) for t in tasks]
         return res[:-1], res[-1]
 
     def evaluate(self, z, grad=True):
@@ -342,7 +340,7 @@ class Tuner:
         if key in self._cache:
             return self._cache[key]
         gains = self.gains(z)
-        zeta, fz, dzeta, zero = self.local.lin.min_damping(gains, self.free if grad else None)
+        zeta, fz, dzeta, zero = self.damping.min_damping(gains, self.free if grad else None)
         if zeta <= 0 and not grad and self.scale0 is not None:
             # An unstable linearised loop: no need to simulate it (it may not finish);
             # a line search only needs to see that the point is worse.
@@ -502,7 +500,7 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
     if max_iter < 0:
         raise InputError(f"--max-iter {max_iter} must be >= 0")
     progress = progress or (lambda m: None)
-    tuner = Tuner(model, obj, g0, workers, progress)
+    tuner = Tuner(model, obj, g0, base, workers, progress)
     try:
         z0 = tuner.z_of(g0)
         ev0 = tuner.evaluate(z0)

@@ -10,7 +10,7 @@ from barrel_ocp.cli import main
 from barrel_ocp.core import Fragment, HybridIntegrator, assemble
 from barrel_ocp.params import load_model, write_toml
 from barrel_ocp.simulate import read_gains, simulate
-from barrel_ocp.tune import Evaluator, ks_max, load_objective, optimise
+from barrel_ocp.tune import Damping, Evaluator, ks_max, load_objective, optimise
 
 
 class _LQPlant:
@@ -111,14 +111,15 @@ def test_damping_gradient_against_finite_differences(short_problem):
     _, ev = short_problem
     free = ["vel_kp", "vel_kd", "k_pf"]
     base = dict(GAINS0, vel_kd=0.0005)
-    z0, _, g, _ = ev.lin.min_damping(base, free)
+    lin = Damping(ev.road)
+    z0, _, g, _ = lin.min_damping(base, free)
     assert 0 < z0 < 0.05                  # the lightly damped hydraulic mode (spec 8)
     for i, k in enumerate(free):
         h = 1e-6 if k != "k_pf" else 1e-14
         gp, gm = dict(base), dict(base)
         gp[k] += h
         gm[k] -= h
-        fd = (ev.lin.min_damping(gp)[0] - ev.lin.min_damping(gm)[0]) / (2 * h)
+        fd = (lin.min_damping(gp)[0] - lin.min_damping(gm)[0]) / (2 * h)
         assert g[i] == pytest.approx(fd, rel=1e-4, abs=1e-9)
 
 

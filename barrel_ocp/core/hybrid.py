@@ -526,7 +526,7 @@ class _Run:
             return modes.index(self.mode)
 
         # Entry check at the start: a guard already past its threshold fires now.
-        x, S = self.enter_with_sens(tg[0], x, S, None, self.u[0], None, None)
+        x, S = self.enter_with_sens(tg[0], x, S, None, self.u[0], None)
         X[0], mode_idx[0] = x, mode_index()
         if S is not None:
             SS[0] = S
@@ -538,7 +538,7 @@ class _Run:
         while k < nt - 1:
             if on_grid and k and self.u.shape[1] and np.any(self.u[k] != self.u[k - 1]):
                 # An input step may push a guard past zero: check as on entry.
-                x, S = self.enter_with_sens(tg[k], x, S, None, self.u[k], None, None)
+                x, S = self.enter_with_sens(tg[k], x, S, None, self.u[k], None)
                 X[k], mode_idx[k] = x, mode_index()
                 if S is not None:
                     SS[k] = S
@@ -611,13 +611,13 @@ class _Run:
                 xm, Sm = self.part(fn, t_cur, x, te, ua, S)
             else:
                 Sm = None
-            x, S = self.enter_with_sens(te, xm, Sm, fn, ua, j, None)
+            x, S = self.enter_with_sens(te, xm, Sm, fn, ua, j)
             t_cur, on_grid = te, False
         self.stats["wall_s"] = _time.perf_counter() - wall
         return SimResult(tg, X, mode_idx, modes, self.events, self.p, self.u, hi,
                          SS, list(sens_names), self.stats)
 
-    def enter_with_sens(self, te, xm, Sm, fn, ua, j, _):
+    def enter_with_sens(self, te, xm, Sm, fn, ua, j):
         """Event at te (guard j of fn's mode, or an entry check if j is None) with the
         saltation update of the sensitivities."""
         if Sm is None:
