@@ -238,7 +238,9 @@ def test_amplitude_weights_make_the_optimum_independent_of_duplicated_windows():
     n1 = idf.Identification(dup, simulator=i1.sim, weights="none").fit()
     assert n1.K > n0.K + 0.03 and n1.T < n0.T - 3e-5, (n0.K, n0.T, n1.K, n1.T)
     assert abs(r1.K - r0.K) < 0.01 * (n1.K - n0.K)
-    assert n0.cost == pytest.approx(np.mean(i0.window_sse(n0.K, n0.T)), rel=1e-9)
+    # (the fit's cost comes from its sensitivity run, whose error test also watches the
+    # sensitivities: the same trajectory to the integrator's tolerance)
+    assert n0.cost == pytest.approx(np.mean(i0.window_sse(n0.K, n0.T)), rel=1e-7)
 
 
 # ------------------------------------------------------------------------------ the CLI

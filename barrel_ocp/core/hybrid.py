@@ -30,6 +30,7 @@ Integral costs are quadrature states appended to x (they are never reset).
 """
 from __future__ import annotations
 
+import array
 import collections
 import time as _time
 from dataclasses import dataclass, field
@@ -141,8 +142,9 @@ class _ModeFns:
         ode_part = h * self.f(t0 + h * tau, n * xs, p, u) / n
         self.dae_chunk = {"x": xs, "t": tau, "p": ca.vertcat(p, t0), "u": u, "ode": ode_chunk}
         self.dae_part = {"x": xs, "t": tau, "p": ca.vertcat(p, t0, h), "u": u, "ode": ode_part}
+        self._psym, self._extra = p, {"chunk": [t0], "part": [t0, h]}
         self.opts = dict(hi.solver_opts)
-        self._chunks, self._fwd, self._gmaps = {}, {}, {}
+        self._chunks, self._sens, self._gmaps = {}, {}, {}
         self.part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
 
     def chunk(self, M, dt):
@@ -161,11 +163,68 @@ class _ModeFns:
             self._gmaps[n] = self.g.map(n)
         return self._gmaps[n]
 
-    def fwd(self, F, ns):
-        key = (id(F), ns)
-        if key not in self._fwd:
-            self._fwd[key] = F.forward(ns)
-        return self._fwd[key]
+    def sens(self, which, ns, M=1, dt=1.0):
+        """The integrator of the ODE ('chunk' on M grid intervals of dt, or 'part' over
+        one stretch) augmented with its forward sensitivity equations for `ns` directions:
+        states [xs; vec(S)], S' = f_xs S + f_p E, parameters [p; t0 (, h); vec(E)] (E the
+        (np, ns) parameter seeds). One call gives the trajectory and its sensitivities;
+        CasADi's generic forward derivative of an integrator integrates the nominal
+        trajectory again beside an augmented copy (about 5x a plain run here), this about
+        1.5x. The sensitivities take part in the error test (as CVODES's errconS)."""
+        key = (which, ns, M, dt)
+        if key not in self._sens:
+            dae = self.dae_chunk if which == "chunk" else self.dae_part
+            xs, ode, p = dae["x"], dae["ode"], self._psym
+            S = ca.SX.sym("S", xs.numel(), ns)
+            E = ca.SX.sym("E", p.numel(), ns)
+            dS = ca.mtimes(ca.jacobian(ode, xs), S) + ca.mtimes(ca.jacobian(ode, p), E)
+            aug = {"x": ca.vertcat(xs, ca.vec(S)), "t": dae["t"], "u": dae["u"],
+                   "p": ca.vertcat(p, *self._extra[which], ca.vec(E)),
+                   "ode": ca.vertcat(ode, ca.vec(dS))}
+            if which == "chunk":
+                plugin = "idas" if dae["u"].numel() else "cvodes"   # see `chunk`
+                grid = [dt * (k + 1) for k in range(M)]
+            else:
+                plugin, grid = "cvodes", [1.0]
+            self._sens[key] = ca.integrator(f"{which}_sens", plugin, aug, 0.0, grid, self.opts)
+        return self._sens[key]
+
+
+class _Buffered:
+    """A CasADi Function evaluated through its FunctionBuffer: arguments and results live
+    in array.array buffers that numpy reads and writes without copies. Converting a DM
+    result of 10^5 elements to numpy costs about 3 ms, more than the CVODES call that made
+    it. Called like the Function with keyword arguments (missing ones are zero); returns
+    {output name: numpy array of the output's shape}. Dense inputs and outputs only."""
+
+    def __init__(self, F: ca.Function):
+        self.buf, self.ev = F.buffer()
+        self._mem, self.args, self.res = [], {}, {}
+        for i in range(F.n_in()):
+            a = array.array("d", bytes(8 * F.sparsity_in(i).nnz()))
+            self._mem.append(a)
+            self.buf.set_arg(i, a)
+            if len(a):
+                self.args[F.name_in(i)] = np.frombuffer(a)
+        for i in range(F.n_out()):
+            sp = F.sparsity_out(i)
+            a = array.array("d", bytes(8 * sp.nnz()))
+            self._mem.append(a)
+            self.buf.set_res(i, a)
+            self.res[F.name_out(i)] = (np.frombuffer(a) if len(a) else np.zeros(0),
+                                       sp.size1(), sp.size2())
+
+    @staticmethod
+    def applies(F: ca.Function) -> bool:
+        return all(F.sparsity_in(i).is_dense() for i in range(F.n_in())) and \
+            all(F.sparsity_out(i).is_dense() for i in range(F.n_out()))
+
+    def __call__(self, **kw):
+        for name, view in self.args.items():
+            v = kw.get(name)
+            view[:] = 0.0 if v is None else np.asarray(v, float).ravel(order="F")
+        self.ev()
+        return {name: v.reshape(c, r).T.copy() for name, (v, r, c) in self.res.items()}
 
 
 class HybridIntegrator:
@@ -206,6 +265,17 @@ class HybridIntegrator:
                             **(solver_opts or {})}
         self._fns: dict[tuple, _ModeFns] = {}
         self._values: dict = {}
+        self._buffered: dict = {}
+
+    def call(self, F: ca.Function, **kw) -> dict:
+        """Evaluate F (an integrator) with numpy arguments; numpy results, by name."""
+        key = id(F)
+        if key not in self._buffered:
+            self._buffered[key] = (F, _Buffered(F) if _Buffered.applies(F) else None)
+        b = self._buffered[key][1]
+        if b is None:
+            return {k: np.array(v) for k, v in F(**kw).items()}
+        return b(**kw)
 
     def fns(self, mode) -> _ModeFns:
         mode = tuple(mode)
@@ -252,18 +322,22 @@ class HybridIntegrator:
         ns = len(sens)
         Ep = np.zeros((len(p), ns))
         S = np.zeros((self.nx + self.nq, ns))
+        cs = np.ones(ns)          # column scales of the augmented integrators (`_Run`)
         for k, name in enumerate(sens):
             if name.startswith("x0:"):
                 if name[3:] not in s.state_names:
                     raise InputError(f"sensitivity w.r.t. unknown state {name[3:]!r}")
                 S[s.state_names.index(name[3:]), k] = 1.0
+                cs[k] = self.nominal[s.state_names.index(name[3:])]
             elif name in s.param_names:
                 Ep[s.param_names.index(name), k] = 1.0
+                cs[k] = abs(p[s.param_names.index(name)]) or 1.0
             else:
                 raise InputError(f"sensitivity w.r.t. unknown parameter {name!r}")
         if x0_sens is not None:
             S[: self.nx] = x0_sens
         run = _Run(self, tg, p, u, Ep, ns)
+        run.cs = cs
         run.progress = progress
         return run.go(x, S if ns else None, tuple(mode) if mode else s.initial_mode, sens)
 
@@ -319,7 +393,7 @@ class _Run:
     # ---- integration primitives ----------------------------------------------------------
     def _call(self, F, what, t, **kw):
         try:
-            return F(**kw)
+            return self.hi.call(F, **kw)
         except RuntimeError as e:
             msg = str(e).splitlines()[-1][:160]
             raise NumericalError(f"CVODES failed {what} near t = {t:.6f} s in mode "
@@ -333,14 +407,28 @@ class _Run:
         xs = xa / self.n
         if Sa is None:
             r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
-            return np.array(r["xf"]).ravel() * self.n
-        F = fn.fwd(fn.part, self.ns)
-        seeds_p = np.vstack([self.Ep, np.zeros((2, self.ns))])
-        r = self._call(F, "(sensitivities)", ta, x0=xs, p=pp, u=ua,
-                       fwd_x0=Sa / self.n[:, None], fwd_p=seeds_p, fwd_u=np.zeros((len(ua), self.ns)))
-        xb = np.array(self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)["xf"]).ravel()
-        Sb = np.array(r["fwd_xf"]) * self.n[:, None]
-        return xb * self.n, Sb
+            return r["xf"].ravel() * self.n
+        F = fn.sens("part", self.ns)
+        r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
+                       p=np.concatenate([pp, self._aug_seeds()]), u=ua)
+        xb, Sb = self._aug_split(r["xf"], 1)
+        return xb[0], Sb[0]
+
+    # The augmented (sensitivity) integrators work on S~ = (dx/dq) / nominal * c, column k
+    # scaled by c_k = |q_k| for a parameter (1 if q_k = 0), nominal(state) for an initial
+    # state: sensitivities to relative changes, all of order one for the error test.
+    def _aug_x0(self, xs, S):
+        return np.concatenate([xs, (S / self.n[:, None] * self.cs).ravel(order="F")])
+
+    def _aug_seeds(self):
+        return (self.Ep * self.cs).ravel(order="F")
+
+    def _aug_split(self, xf, M):
+        """(nxa (1 + ns), M) augmented outputs -> states (M, nxa), sensitivities (M, nxa, ns)."""
+        nxa = len(self.n)
+        X = (xf[:nxa] * self.n[:, None]).T
+        S = xf[nxa:].reshape(self.ns, nxa, M).transpose(2, 1, 0)
+        return X, S * (self.n[:, None] / self.cs)[None]
 
     def guards(self, fn, t, x, ua):
         if fn.ng == 0:
@@ -549,31 +637,32 @@ class _Run:
                 useg = self.u[k: k + M]
                 if len(useg) < M:
                     useg = np.vstack([useg, np.repeat(self.u[-1:], M - len(useg), axis=0)])
-                F = fn.chunk(M, hi.dt)
                 pp = np.concatenate([self.p, [t_cur]])
                 self.stats["chunks"] += 1
                 try:
-                    r = self._call(F, "in a chunk", t_cur, x0=x / self.n, p=pp, u=useg.T)
+                    if S is None:
+                        r = self._call(fn.chunk(M, hi.dt), "in a chunk", t_cur, x0=x / self.n,
+                                       p=pp, u=useg.T)
+                        Xc = (r["xf"] * self.n[:, None]).T[:n_av]
+                    else:
+                        r = self._call(fn.sens("chunk", ns, M, hi.dt), "in a chunk", t_cur,
+                                       x0=self._aug_x0(x / self.n, S),
+                                       p=np.concatenate([pp, self._aug_seeds()]), u=useg.T)
+                        Xc, Sc = self._aug_split(r["xf"], M)
+                        Xc = Xc[:n_av]
                 except NumericalError:
                     # A long chunk can run past a guard into a region where the model
                     # fails before the guards are checked; go interval by interval.
                     fallback_until = k + M
                     self.stats["chunk_fallbacks"] = self.stats.get("chunk_fallbacks", 0) + 1
             if r is not None:
-                Xc = (np.array(r["xf"]) * self.n[:, None]).T[:n_av]
                 hit = self._scan(fn, k, x, Xc)
                 if hit is not None and hit[0] > n_av:
                     hit = None
                 n_acc = n_av if hit is None else hit[0]
                 if n_acc:
                     if S is not None:
-                        Fs = fn.fwd(F, ns)
-                        seeds_p = np.vstack([self.Ep, np.zeros((1, ns))])
-                        rs = self._call(Fs, "(sensitivities)", t_cur, x0=x / self.n, p=pp,
-                                        u=useg.T, fwd_x0=S / self.n[:, None], fwd_p=seeds_p,
-                                        fwd_u=np.zeros((useg.shape[1], M * ns)))
-                        fx = np.array(rs["fwd_xf"]).reshape(nxa, ns, M).transpose(2, 0, 1)
-                        SS[k + 1: k + 1 + n_acc] = fx[:n_acc] * self.n[None, :, None]
+                        SS[k + 1: k + 1 + n_acc] = Sc[:n_acc]
                         S = SS[k + n_acc].copy()
                     X[k + 1: k + 1 + n_acc] = Xc[:n_acc]
                     mode_idx[k + 1: k + 1 + n_acc] = mode_index()
