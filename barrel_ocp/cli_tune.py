@@ -61,7 +61,8 @@ def run(args):
                "cases": cases, "step": step,
                "step_initial": {k: res.step_initial[k] for k in ("overshoot_pct", "rise_s", "settling_s")},
                "margins": res.margins, "iterations": res.iterations,
-               "gradient_check": res.gradient_check, "converged": res.success,
+               "gradient_check": res.gradient_check, "feasible": res.success,
+               "converged": "(converged)" in res.message,
                "message": res.message, "history": res.history, "wall_s": wall}
     io.write_json(out / "summary.json", summary)
     plots_tune.convergence(out / "convergence.png", res.history)

@@ -287,7 +287,7 @@ class TuneResult:
     step_final: dict = field(default_factory=dict)
     margins: dict = field(default_factory=dict)
     gradient_check: dict = field(default_factory=dict)
-    success: bool = True
+    success: bool = True        # every constraint holds at the final gains (to 1e-6)
     message: str = ""
 
 
@@ -455,7 +455,10 @@ def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0
         step = float(np.max(np.abs(d))) if n else 0.0
         evn = problem.evaluate(z + d, False)        # the gradient only if accepted
         v0, v1 = viol(ev), viol(evn)
-        accepted = v1 <= 0.9 * v0 or (evn["f"] < ev["f"] and v1 <= max(v0, 1e-6))
+        # Accept a step that cuts an existing violation by 10 %, or lowers the objective
+        # without a violation above the current one (1e-6 of slack). (With v0 = 0 the first
+        # test must not hold: it would accept any feasible step, uphill too.)
+        accepted = (v0 > 0 and v1 <= 0.9 * v0) or (evn["f"] < ev["f"] and v1 <= max(v0, 1e-6))
         if accepted:
             evn = problem.evaluate(z + d)
             y = evn["df"] - g

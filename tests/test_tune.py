@@ -50,6 +50,27 @@ def test_lq_plant_closed_form_and_optimum():
     assert hist[-1]["objective"] < hist[0]["objective"]
 
 
+class _Rosenbrock:
+    """Unconstrained Rosenbrock valley on the unit box (minimum f = 0 at z = (0.6, 0.6)):
+    quasi-Newton steps overshoot uphill in its curved valley, which the trust region must
+    reject."""
+
+    def evaluate(self, z, grad=True):
+        x, y = 5 * z - 2
+        f = (1 - x) ** 2 + 100 * (y - x * x) ** 2
+        df = 5 * np.array([-2 * (1 - x) - 400 * x * (y - x * x), 200 * (y - x * x)])
+        return {"f": f, "df": df, "c": np.zeros(0), "dc": np.zeros((0, 2))}
+
+
+def test_optimiser_never_accepts_an_uphill_feasible_step():
+    zopt, hist, _ = optimise(_Rosenbrock(), np.array([0.1, 0.9]), np.zeros(2), np.ones(2),
+                             max_iter=200, tol=1e-14)
+    f = [h["objective"] for h in hist]
+    assert all(b <= a for a, b in zip(f, f[1:]))
+    assert any(not h.get("accepted", True) for h in hist)      # some steps were rejected
+    assert zopt == pytest.approx([0.6, 0.6], abs=2e-3)
+
+
 def test_ks_max_bounds_the_maximum():
     v = np.array([0.1, 0.5, 0.49, -1.0])
     m, g = ks_max(v, np.eye(4), 100.0)
