@@ -522,8 +522,10 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
             L[-1] += (" Peak ratio above 1/3: " + "; ".join(
                 f"{a['name']} (peak {b['metrics']['peak_mrad'] / a['metrics']['peak_mrad']:.2f}, "
                 f"RMS {b['metrics']['rms_mrad'] / a['metrics']['rms_mrad']:.2f})" for a, b in bad)
-                + ". The tuner minimises the integral of the squared error; the peak is a "
-                "different figure of merit.")
+                + ". The tuner's objective sums each case's integral of squared error and a "
+                "smooth peak (`peak_weight` in the model file's [tune] table); the README "
+                "gives runs with the peaks weighted ten times and with the constraints "
+                "relaxed, and what limits the peak at the road's reversals.")
     L += ["", "Figure: `tuning.png` (peak and RMS errors, both gain sets, log scale).", ""]
     return "\n".join(L)
 

@@ -78,6 +78,9 @@ def main(argv=None):
     grid = ident.grid(Ks, Ts, fit_idx)              # wall_s: the search only, not its CI run
     gpw = ident.grid(Ks, Ts, fit_idx, per_window=True, with_ci=False)
     t_grid, t_gpw = grid.wall_s, gpw.wall_s
+    n_w = len(ident.windows)
+    t_plain, _ = timed(lambda: ident.residuals(grad.K, grad.T), 5)
+    t_sens, _ = timed(lambda: ident.residuals(grad.K, grad.T, sens=True), 5)
     ci_start = ident.start_state_ci(grad, fit_idx)
     thesis = idf.THESIS_RESULT
     thesis_cost = ident.cost(thesis["K"], thesis["T"], fit_idx)
@@ -186,14 +189,15 @@ def main(argv=None):
         "",
         f"Wall times are after the model is built ({build_s:.2f} s: assembly of the one-valve-"
         "per-window rig and of the one-valve rig, integrator function generation, a warm-up "
-        f"run), minimum of {a.repeat} runs for the gradient rows, on a machine shared with "
-        "other jobs. Ratios: batched grid / gradient "
+        f"run), minimum of {a.repeat} runs for the gradient rows (the machine may be shared "
+        "with other jobs). Ratios: batched grid / gradient "
         f"{t_grid / t_grad:.1f} (from the far start {t_grid / t_far:.1f}); per-window grid / "
         f"gradient {t_gpw / t_grad:.1f} (far start {t_gpw / t_far:.1f}). The grid is timed with "
         "the same integrator and the same batching; it is fast because one 1 s window of this "
-        "linear two-state model costs the integrator about a millisecond, so the ratio is "
-        "roughly (231 grid points x a run without sensitivities) / (4-10 runs with two "
-        "forward sensitivities, each about 4-5 times a plain run).",
+        f"linear two-state model costs the integrator about {t_plain / n_w * 1e3:.2f} ms "
+        f"(a run of all windows {t_plain * 1e3:.1f} ms, with the two forward sensitivities "
+        f"{t_sens * 1e3:.1f} ms, {t_sens / t_plain:.1f} times), so the ratio is roughly "
+        "(231 grid points x a plain run) / (the 7-12 runs with sensitivities of a fit).",
         "",
         f"The gradient optimum lies between the grid points: |K - K_grid| = "
         f"{abs(grad.K - grid.K):.3f} 1/s (grid step 0.1), |T - T_grid| = "

@@ -104,8 +104,9 @@ def count_cvodes(ax, duration):
     orig = hybrid._Run._call
 
     def counting(self, F, what, t, **kw):
+        # The plain call (not the integrator's FunctionBuffer path): only it keeps stats.
         t0 = time.perf_counter()
-        r = orig(self, F, what, t, **kw)
+        r = {k: np.array(v) for k, v in F(**kw).items()}
         acc["time_" + ("chunks" if what == "in a chunk" else "short_calls")] += \
             time.perf_counter() - t0
         st = F.stats()
