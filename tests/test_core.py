@@ -386,3 +386,30 @@ def test_zeno_ball_raises_chattering_near_the_accumulation_time(reset_h):
     stamps = [float(v) for v in re.findall(r"(\d+\.\d+) s", str(ei.value))]
     assert stamps, f"the message names no time: {ei.value}"
     assert abs(max(stamps) - zeno) < 5e-3, (max(stamps), zeno, str(ei.value))
+
+
+def test_buffered_evaluation_matches_the_function_call():
+    """The integrator's FunctionBuffer path gives what the plain call gives, matrix layout
+    (column-major) and all, for integrators with inputs on an output grid; missing
+    arguments are zero, and a solver failure still raises."""
+    from barrel_ocp.core.hybrid import _Buffered
+
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p", 3)
+    ode = ca.vertcat(x[1], -p[0] * x[0] - p[1] * x[1] + p[2] * u)
+    F = ca.integrator("F", "idas", {"x": x, "u": u, "p": p, "ode": ode}, 0.0,
+                      [0.1 * (k + 1) for k in range(7)])
+    kw = {"x0": np.array([1.0, -0.5]), "p": np.array([4.0, 0.3, 2.0]),
+          "u": np.linspace(-1, 1, 7)[None, :]}
+    b = _Buffered(F)
+    assert _Buffered.applies(F)
+    got, ref = b(**kw), {k: np.array(v) for k, v in F(**kw).items()}
+    assert got["xf"].shape == (2, 7)
+    assert_allclose(got["xf"], ref["xf"], rtol=0, atol=1e-14)
+    got0 = b(x0=kw["x0"], p=kw["p"])            # u missing: zero input
+    assert_allclose(got0["xf"], np.array(F(x0=kw["x0"], p=kw["p"])["xf"]), atol=1e-14)
+    y = ca.SX.sym("y")
+    G = ca.integrator("G", "cvodes", {"x": y, "ode": -1e8 * y + ca.sin(1e4 * y)},
+                      0.0, [1.0], {"max_num_steps": 3})
+    bg = _Buffered(G)
+    with pytest.raises(RuntimeError, match="TOO_MUCH_WORK"):
+        bg(x0=np.array([1.0]))

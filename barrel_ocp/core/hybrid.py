@@ -17,8 +17,10 @@ How a run goes, on a uniform output grid of spacing `dt`:
    immediately: chained events at the same instant). More than `max_chain` changes at one
    instant, or more than `chatter_count` within `chatter_window` seconds, stop the run
    with a `ChatteringError` that says where and between which modes.
-5. Sensitivities S = dx/dq for chosen parameters and initial states q are propagated by
-   CVODES forward sensitivities between events. At an event at tau with guard g, reset R,
+5. Sensitivities S = dx/dq for chosen parameters and initial states q are propagated
+   between events by one CVODES/IDAS integration of the ODE augmented with its forward
+   sensitivity equations S' = f_x S + f_q (`_ModeFns.sens`), which gives the trajectory
+   and S in one call. At an event at tau with guard g, reset R,
    fields f- (before) and f+ (after):
 
        dtau/dq = -(g_x S- + g_q) / (g_x f- + g_t)
