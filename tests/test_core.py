@@ -405,6 +405,8 @@ def test_buffered_evaluation_matches_the_function_call():
     got, ref = b(**kw), {k: np.array(v) for k, v in F(**kw).items()}
     assert got["xf"].shape == (2, 7)
     assert_allclose(got["xf"], ref["xf"], rtol=0, atol=1e-14)
+    with pytest.raises(TypeError, match="x_0"):
+        b(x_0=kw["x0"])                         # a misspelt input is not silently zero
     got0 = b(x0=kw["x0"], p=kw["p"])            # u missing: zero input
     assert_allclose(got0["xf"], np.array(F(x0=kw["x0"], p=kw["p"])["xf"]), atol=1e-14)
     y = ca.SX.sym("y")

@@ -201,6 +201,8 @@ class _Buffered:
 
     def __init__(self, F: ca.Function):
         self.buf, self.ev = F.buffer()
+        self.name = F.name()
+        self.names_in = set(F.name_in())
         self._mem, self.args, self.res = [], {}, {}
         for i in range(F.n_in()):
             a = array.array("d", bytes(8 * F.sparsity_in(i).nnz()))
@@ -222,6 +224,9 @@ class _Buffered:
             all(F.sparsity_out(i).is_dense() for i in range(F.n_out()))
 
     def __call__(self, **kw):
+        bad = set(kw) - self.names_in
+        if bad:
+            raise TypeError(f"{self.name}: no input(s) {sorted(bad)}")
         for name, view in self.args.items():
             v = kw.get(name)
             view[:] = 0.0 if v is None else np.asarray(v, float).ravel(order="F")
@@ -338,8 +343,7 @@ class HybridIntegrator:
                 raise InputError(f"sensitivity w.r.t. unknown parameter {name!r}")
         if x0_sens is not None:
             S[: self.nx] = x0_sens
-        run = _Run(self, tg, p, u, Ep, ns)
-        run.cs = cs
+        run = _Run(self, tg, p, u, Ep, ns, cs)
         run.progress = progress
         return run.go(x, S if ns else None, tuple(mode) if mode else s.initial_mode, sens)
 
@@ -384,8 +388,9 @@ class HybridIntegrator:
 class _Run:
     """State of one simulation run (kept out of the integrator so it is reusable)."""
 
-    def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns):
+    def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns, cs):
         self.hi, self.tg, self.p, self.u, self.Ep, self.ns = hi, tg, p, u, Ep, ns
+        self.cs = cs        # column scales of the sensitivities (`_aug_x0`)
         self.n = hi.nominal
         self.events: list[Event] = []
         self.changes = collections.deque()
