@@ -171,8 +171,8 @@ class _ModeFns:
         states [xs; vec(S)], S' = f_xs S + f_p E, parameters [p; t0 (, h); vec(E)] (E the
         (np, ns) parameter seeds). One call gives the trajectory and its sensitivities;
         CasADi's generic forward derivative of an integrator integrates the nominal
-        trajectory again beside an augmented copy (about 5x a plain run here), this about
-        1.5x. The sensitivities take part in the error test (as CVODES's errconS)."""
+        trajectory again beside an augmented copy (on the 16-window valve rig 4.7x a
+        plain run; this call 1.4x). The sensitivities take part in the error test (as CVODES's errconS)."""
         key = (which, ns, M, dt)
         if key not in self._sens:
             dae = self.dae_chunk if which == "chunk" else self.dae_part
@@ -200,6 +200,8 @@ class _Buffered:
     {output name: numpy array of the output's shape}. Dense inputs and outputs only."""
 
     def __init__(self, F: ca.Function):
+        if not self.applies(F):
+            raise ValueError(f"{F.name()}: sparse inputs or outputs; call it directly")
         self.buf, self.ev = F.buffer()
         self.name = F.name()
         self.names_in = set(F.name_in())
@@ -277,12 +279,9 @@ class HybridIntegrator:
     def call(self, F: ca.Function, **kw) -> dict:
         """Evaluate F (an integrator) with numpy arguments; numpy results, by name."""
         key = id(F)
-        if key not in self._buffered:
-            self._buffered[key] = (F, _Buffered(F) if _Buffered.applies(F) else None)
-        b = self._buffered[key][1]
-        if b is None:
-            return {k: np.array(v) for k, v in F(**kw).items()}
-        return b(**kw)
+        if key not in self._buffered:       # F kept alive beside its buffer
+            self._buffered[key] = (F, _Buffered(F))
+        return self._buffered[key][1](**kw)
 
     def fns(self, mode) -> _ModeFns:
         mode = tuple(mode)
@@ -684,7 +683,10 @@ class _Run:
                     continue        # a step: the entry check at the loop's top handles it
             # Advance over one interval [t_cur, tg[k+1]] with event checking.
             tb, ua = tg[k + 1], self.u[k]
-            xb = self.part(fn, t_cur, x, tb, ua)
+            # (with sensitivities one augmented call gives xb and Sb; Sb is dropped if an
+            # event falls in the interval)
+            xb, Sb = self.part(fn, t_cur, x, tb, ua, S) if S is not None \
+                else (self.part(fn, t_cur, x, tb, ua), None)
             ga, gda = self.guards(fn, t_cur, x, ua)
             gb, gdb = self.guards(fn, tb, xb, ua)
             tol = self.gtol(fn, t_cur, x, ua, gda)
@@ -695,8 +697,7 @@ class _Run:
                 if len(cands):
                     self.stats["false_alarms"] += 1
                 if S is not None:
-                    _, S = self.part(fn, t_cur, x, tb, ua, S)
-                    SS[k + 1] = S
+                    S = SS[k + 1] = Sb
                 k += 1
                 x, t_cur, on_grid = xb, tb, True
                 X[k], mode_idx[k] = x, mode_index()
