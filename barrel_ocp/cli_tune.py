@@ -8,7 +8,8 @@ import time
 def register(sub):
     s = sub.add_parser("tune", help="optimal PID and feed-forward gains (gradient-based, through the hybrid model)",
                        description="Tune the position PI, velocity PID, velocity and disturbance "
-                       "feed-forward and load-pressure feedback gains by SLSQP with exact "
+                       "feed-forward, load-pressure feedback and friction feed-forward gains "
+                       "by a trust-region SQP with exact "
                        "gradients through the hybrid model (friction, stops, valve limits).")
     s.add_argument("--model", default="elevation_axis", help="model file (default: shipped elevation_axis)")
     s.add_argument("--objective", default=None, metavar="FILE",
@@ -16,7 +17,8 @@ def register(sub):
     s.add_argument("--free", default=None, metavar="LIST",
                    help="comma-separated gains to tune (others frozen), e.g. vel_kp,vel_ki")
     s.add_argument("--from", dest="start", default=None, metavar="FILE",
-                   help="start gains (a gains TOML; default: the model file's, Table 2)")
+                   help="start gains (a gains TOML; default: the model file's, Table 2, with a free "
+                   "k_fc at its physical value, tune.friction_ff_start)")
     s.add_argument("--max-iter", type=int, default=30, metavar="N", help="SLSQP iterations (default 30)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes for the road cases (default: cores)")
@@ -56,7 +58,7 @@ def run(args):
               "rms_mrad_initial": a["rms_mrad"], "rms_mrad": b["rms_mrad"]}
              for a, b in zip(res.cases_initial, res.cases_final)]
     step = {k: res.step_final[k] for k in ("overshoot_pct", "rise_s", "settling_s")}
-    summary = {"gains_initial": res.gains_initial, "gains": res.gains,
+    summary = {"gains_initial": res.gains_initial, "start": res.start_from, "gains": res.gains,
                "objective": {"initial": res.objective_initial, "final": res.objective_final},
                "cases": cases, "step": step,
                "step_initial": {k: res.step_initial[k] for k in ("overshoot_pct", "rise_s", "settling_s")},

@@ -120,8 +120,10 @@ THESIS_KPF = 1e-10
 THESIS_TAUS = {"(2.4)": 0.0445, "Section 4.1": 0.445, "Appendix 3": 0.2796}
 
 #: Parameter values that define the linearisation's operating point (spec 8): Coulomb
-#: friction off, a flat road (hull at rest, theta_h = 0) and no dither.
-LINEAR_OVERRIDES = {"joint.T_c": 0.0, "road.amplitude": 0.0, "controller.dither_amp": 0.0}
+#: friction off (and with it the friction feed-forward, whose tanh would otherwise enter
+#: with its slope at zero rate), a flat road (hull at rest, theta_h = 0) and no dither.
+LINEAR_OVERRIDES = {"joint.T_c": 0.0, "controller.k_fc": 0.0, "road.amplitude": 0.0,
+                    "controller.dither_amp": 0.0}
 #: The joint mode of every linearisation (see the module docstring).
 LINEAR_MODE = "slip+"
 #: States whose Jacobian is the mean of the one-sided ones at an operating value of 0.
@@ -707,7 +709,8 @@ _FRIENDLY = {"joint": "hydraulic/barrel", "cylinder": "hydraulic/barrel", "valve
              "gyro_barrel": "barrel gyro", "gyro_hull": "hull gyro (feed-forward path)",
              "controller.gff": "G_ff filter (feed-forward path)",
              "controller.hp_z": "load-pressure high-pass", "controller.I_vel": "velocity loop",
-             "controller.I_pos": "position loop", "controller.d_filt": "derivative filter"}
+             "controller.I_pos": "position loop", "controller.d_filt": "derivative filter",
+             "controller.fc": "friction feed-forward filter"}
 
 
 def _friendly(names, part):

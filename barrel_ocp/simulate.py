@@ -19,7 +19,7 @@ from .params import load_model
 
 #: Gains a gains file may set: {key: (parameter, unit)}.
 GAINS = {"pos_kp": "1/s", "pos_ki": "1/s^2", "vel_kp": "", "vel_ki": "1/s", "vel_kd": "s",
-         "k_vff": "", "k_dff": "", "k_pf": "m/Pa"}
+         "k_vff": "", "k_dff": "", "k_pf": "m/Pa", "k_fc": "m s", "fc_lead": "s"}
 
 #: Time series written by `simulate`: {column: model variable}.
 SERIES = {"theta_rad": "barrel.flange.phi", "theta_r_rad": "joint.theta_r",

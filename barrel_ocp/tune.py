@@ -38,6 +38,10 @@ from .simulate import GAINS
 
 TIGHT_RTOL, TIGHT_ATOL = 1e-9, 1e-11      # the finite-difference check's tolerances
 PEAK_SCALE = 1e-5                          # [rad] unit of the smooth peak error
+#: Where a free k_fc starts without --from: 'physical' = the impulse that moves the locked
+#: actuator's torque by T_c (systems.elevation_axis.friction_impulse), 'model' = the model
+#: file's value (0, off, in the shipped file).
+FRICTION_FF_STARTS = ("physical", "model")
 
 
 @dataclass
@@ -72,6 +76,7 @@ class Objective:
     atol: float = 1e-9
     ks_rho: float = 400.0
     peak_weight: float = 1.0
+    friction_ff_start: str = "physical"
     source: str = ""
 
 
@@ -122,13 +127,17 @@ def load_objective(model_path="elevation_axis", objective_path=None) -> Objectiv
     free = t.get("free", list(bounds))
     check_free(free, bounds, where)
     con = t.get("constraints", {})
+    ffs = t.get("friction_ff_start", "physical")
+    if ffs not in FRICTION_FF_STARTS:
+        raise InputError(f"{where}: tune.friction_ff_start = {ffs!r}; allowed: "
+                         f"{', '.join(FRICTION_FF_STARTS)}")
     return Objective(cases, step, bounds, list(free),
                      num(con, "overshoot_max", 0.15, lo=0, hi=10, ctx="tune.constraints."),
                      num(con, "min_damping", 0.05, lo=-1, hi=1, ctx="tune.constraints."),
                      bool(con.get("spool_limit", True)), bool(t.get("dither", False)),
                      num(t, "rtol", 1e-7, lo=1e-12, hi=1e-2), num(t, "atol", 1e-9, lo=1e-14, hi=1e-2),
                      num(t, "ks_rho", 400.0, lo=1, hi=1e6), num(t, "peak_weight", 1.0, lo=0),
-                     where)
+                     ffs, where)
 
 
 def check_free(free, bounds, where):
@@ -276,6 +285,7 @@ def _work(task):
 @dataclass
 class TuneResult:
     gains_initial: dict
+    start_from: str
     gains: dict
     objective_initial: float
     objective_final: float
@@ -492,7 +502,7 @@ def optimise(problem, z0, lo, hi, max_iter=30, progress=None, tol=1e-6, radius=0
 def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter=30,
          progress=None, workers=None, check_gradient=True) -> TuneResult:
     """Tune the gains; `start` defaults to the model file's (Table 2) gains."""
-    from .systems.elevation_axis import ElevationAxis
+    from .systems.elevation_axis import ElevationAxis, friction_impulse
     obj = objective if isinstance(objective, Objective) else load_objective(model, objective)
     if free is not None:
         check_free(free, obj.bounds, "--free")
@@ -500,6 +510,13 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
     base = ElevationAxis(model, road="sine")
     g0 = {k: base.values[f"controller.{k}"] for k in GAINS}
     g0.update(start or {})
+    start_from = "--from file" if start else "model file (Table 2)"
+    if not start and "k_fc" in obj.free and obj.friction_ff_start == "physical":
+        # Table 2 has no friction feed-forward, and at k_fc = 0 the objective is flat or
+        # rising in k_fc (a small, mistimed impulse adds stick-slip): a local method
+        # started there keeps it off. Start it at its physical size instead.
+        g0["k_fc"] = friction_impulse(base.values)
+        start_from += f", k_fc at the physical friction impulse {g0['k_fc']:.4g} m s"
     if max_iter < 0:
         raise InputError(f"--max-iter {max_iter} must be >= 0")
     progress = progress or (lambda m: None)
@@ -514,7 +531,7 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
                                     progress)
         ev = tuner.evaluate(z)
         gains = tuner.gains(z)
-        out = TuneResult(g0, gains, float(ev0["f"]), float(ev["f"]), len(hist) - 1, hist,
+        out = TuneResult(g0, start_from, gains, float(ev0["f"]), float(ev["f"]), len(hist) - 1, hist,
                          [_case_row(c, r) for c, r in zip(obj.cases, ev0["cases"])],
                          [_case_row(c, r) for c, r in zip(obj.cases, ev["cases"])],
                          _step_row(ev0["step"]), _step_row(ev["step"]),

@@ -24,7 +24,7 @@ GFF_NUM = [0.08469, 18.92, 796.8, 36100.0]
 GFF_DEN = [0.001388, 2.015, 781.0, 35360.0]
 CTRL = dict(pos_kp=5.0, pos_ki=0.0, vel_kp=1.2, vel_ki=5.0, vel_kd=0.0, deriv_N=1000.0,
             k_vff=1.0, k_dff=1.0, k_s=7.73e-3, dither_amp=0.325e-3, dither_hz=140.0,
-            lpfb_tau=0.0445, k_pf=0.0,
+            lpfb_tau=0.0445, k_pf=0.0, k_fc=0.0, fc_lead=0.05, fc_rate=1e-5, fc_tau=0.005,
             **{f"gff_n{3 - i}": v for i, v in enumerate(GFF_NUM)},
             **{f"gff_d{3 - i}": v for i, v in enumerate(GFF_DEN)})
 WN, ZETA = 2 * math.pi * 30, 0.707
@@ -278,6 +278,51 @@ def test_dither_in_demand_and_k_s_scale():
     for t in (0.0, 1e-3, 2.2e-3):
         expect = 7.73e-3 * 1.2 * 0.1 + 0.325e-3 * math.sin(2 * math.pi * 140 * t)
         assert float(f(t, x0, p)) == pytest.approx(expect, rel=1e-12)
+
+
+class HullRamp(Fragment):
+    """Hull gyro reading a (t - t_c): the hull rate passes zero at t_c."""
+
+    def __init__(self, name):
+        super().__init__(name)
+        a, tc = self.parameter("a", "rad/s^2", bounds=(-np.inf, np.inf)), self.parameter("tc", "s")
+        self.equation(self.port("out", SIGNAL).value - a * (time - tc))
+
+
+@pytest.mark.parametrize("a", [0.01, -0.02])
+def test_friction_feedforward_is_an_impulse_of_2_kfc_led_by_fc_lead(a):
+    """The hull rate ramps through zero at t_c, so the relative rate a stabilised barrel
+    needs (w_des = -a (t - t_c)) reverses there and the friction torque flips. The
+    feed-forward is x_fc = k_fc d/dt [tanh(w_pred / fc_rate) filtered by 1/(fc_tau s + 1)]
+    with w_pred = w_des + fc_lead w_des' = -a (t - (t_c - fc_lead)) (the filtered
+    derivative is exact on a ramp): an impulse of integral -2 k_fc sign(a), symmetric
+    about t_c - fc_lead before the lag, whose centroid the lag delays by exactly fc_tau."""
+    top = Fragment("top")
+    c = top.add(CascadeController("ctrl"))
+    for n in CTRL_INPUTS:
+        src = top.add(HullRamp(n) if n == "omega_hull" else Const(n))
+        top.connect(src.ports["out"], c.ports[n])
+    top.connect(c.ports["demand"], top.add(Sink("sink")).ports["inp"])
+    s = assemble(top)
+    kfc, lead, tau, width, tc = 4e-8, 0.05, 0.005, 1e-4, 0.3
+    vals = {f"ctrl.{k}": v for k, v in CTRL.items()}
+    vals.update({f"{n}.value": 0.0 for n in CTRL_INPUTS if n != "omega_hull"})
+    vals.update({"omega_hull.a": a, "omega_hull.tc": tc, "ctrl.k_fc": kfc, "ctrl.fc_lead": lead,
+                 "ctrl.fc_tau": tau, "ctrl.fc_rate": width})
+    p = s.param_vector(vals)
+    x0 = s.state_vector(controller_initial_state(
+        {k.removeprefix("ctrl."): v for k, v in vals.items() if k.startswith("ctrl.")},
+        -a * tc, 0.0, prefix="ctrl"))
+    res = HybridIntegrator(s, dt=1e-4, rtol=1e-10, atol=1e-14).run(0.7, x0=x0, params=p)
+    t, x = res.t, res.value("ctrl.x_fc")
+    assert abs(x[0]) < 1e-9 * kfc / tau                 # no impulse from the start
+    area = np.trapezoid(x, t)
+    assert area == pytest.approx(-2 * kfc * np.sign(a), rel=1e-6)
+    assert np.trapezoid(t * x, t) / area == pytest.approx(tc - lead + tau, abs=1e-6)
+    # off: k_fc = 0 leaves nothing of it in the demand
+    p0 = s.param_vector(dict(vals, **{"ctrl.k_fc": 0.0}))
+    r0 = HybridIntegrator(s, dt=1e-3).run(0.7, x0=x0, params=p0)
+    assert np.max(np.abs(r0.value("ctrl.x_fc"))) == 0.0
 
 
 @pytest.mark.parametrize("pos_ki, balance", [(0.0, False), (3.0, True), (3.0, False)])

@@ -89,7 +89,7 @@ def short_problem():
 
 
 GAINS0 = {"pos_kp": 5.0, "pos_ki": 0.0, "vel_kp": 1.2, "vel_ki": 5.0, "vel_kd": 0.0,
-          "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0}
+          "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0, "k_fc": 0.0, "fc_lead": 0.05}
 
 
 def test_objective_gradient_through_events_against_central_differences(short_problem):
@@ -112,6 +112,30 @@ def test_objective_gradient_through_events_against_central_differences(short_pro
         assert r["d_ise"][i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * abs(r["ise"]))
         fd_peak = (rp["peak"] - rm["peak"]) / (2 * h)
         assert r["d_peak"][i] == pytest.approx(fd_peak, rel=1e-2, abs=1e-4 * abs(r["peak"]))
+
+
+def test_friction_feedforward_gradient_through_events(short_problem):
+    """d ISE / d (k_fc, fc_lead) with the friction feed-forward on, at the reversal's
+    stick/slip events, against central differences."""
+    obj, ev = short_problem
+    free = ["k_fc", "fc_lead"]
+    base = dict(GAINS0, k_fc=3e-8, fc_lead=0.04)
+    r = ev.road_case(obj.cases[0], base, free, grad=True)
+    assert r["events"] >= 2
+    for i, k in enumerate(free):
+        # a step of 1 %: smaller ones show the event-location noise (fc_lead moves the
+        # ISE by only 0.3 % per 100 % here)
+        h = 1e-2 * base[k]
+        gp, gm = dict(base), dict(base)
+        gp[k] += h
+        gm[k] -= h
+        rp = ev.road_case(obj.cases[0], gp, free, grad=False)
+        rm = ev.road_case(obj.cases[0], gm, free, grad=False)
+        assert rp["events"] == rm["events"] == r["events"]
+        fd = (rp["ise"] - rm["ise"]) / (2 * h)
+        assert r["d_ise"][i] == pytest.approx(fd, rel=3e-3)
+        fd_peak = (rp["peak"] - rm["peak"]) / (2 * h)
+        assert r["d_peak"][i] == pytest.approx(fd_peak, rel=1e-2)
 
 
 def test_step_gradient_against_central_differences(short_problem):

@@ -7,7 +7,8 @@ block's own equation; its input ports are only read. Units of the signal chain:
 
     theta [rad] --position PI--> omega_c [rad/s] --velocity PID--> u [rad/s]
     u_total = u + u_ff [rad/s]  (u_ff = -k_dff G_ff(s) omega_hull, a velocity command)
-    x_d = k_s u_total + dither(t) - k_pf HP(s) p_L   [m of spool demand]
+    x_d = k_s u_total + dither(t) - k_pf HP(s) p_L + x_fc   [m of spool demand]
+    (x_fc: the friction feed-forward impulse, off by default)
 
 `u` is an equivalent velocity command [rad/s]; `k_s` [m per rad/s] (the thesis's "scale
 for the input rad/s to mm", spec 7: about 7.73 mm per rad/s, i.e. 7.73e-3 m per rad/s) turns
@@ -42,7 +43,8 @@ REFERENCE_KINDS = ("zero", "step", "sat_sine")
 GFF_NUM = ("gff_n3", "gff_n2", "gff_n1", "gff_n0")
 GFF_DEN = ("gff_d3", "gff_d2", "gff_d1", "gff_d0")
 #: State names of the controller, in declaration order.
-CONTROLLER_STATES = ("I_pos", "I_vel", "d_filt", "gff_x1", "gff_x2", "gff_x3", "hp_z")
+CONTROLLER_STATES = ("I_pos", "I_vel", "d_filt", "gff_x1", "gff_x2", "gff_x3", "hp_z", "fc_d",
+                     "fc_z")
 
 
 # ------------------------------------------------------------------------- references
@@ -158,8 +160,19 @@ class CascadeController(Fragment):
     Spool demand, with dither (2.2.3) and load-pressure feedback (2.2.2, Fig. 34):
         dither = dither_amp sin(2 pi dither_hz t),
         hp_z' = (p_L - hp_z) / lpfb_tau,  p_hp = p_L - hp_z  (= tau s/(tau s+1) p_L),
-        x_d = k_s u_total + dither - k_pf p_hp                                         [m]
+        x_d = k_s u_total + dither - k_pf p_hp + x_fc                                  [m]
     (unclipped: the valve clips to +-x_max).
+    Friction feed-forward (not in the thesis; off with k_fc = 0, the default):
+        w_des = rate_ref - omega_hull  (the relative rate a stabilised barrel needs) [rad/s]
+        fc_d' = N (w_des - fc_d)       (w_dot = N (w_des - fc_d) = s/(s/N+1) w_des)
+        sgn   = tanh((w_des + fc_lead w_dot) / fc_rate)  (smoothed sign, fc_lead ahead)
+        fc_z' = (sgn - fc_z) / fc_tau,  x_fc = k_fc (sgn - fc_z) / fc_tau            [m]
+    At each reversal of the needed relative rate the Coulomb friction torque changes sign
+    (+-T_c). The actuator's pressure is the integral of the valve flow, so what moves its
+    torque by 2 T_c is a spool impulse, not a spool offset: x_fc is that impulse,
+    integral k_fc times the change of sgn (2 k_fc per reversal), spread over fc_tau.
+    Without it the loop builds the 2 T_c from the error while the barrel is stuck to the
+    hull. fc_lead predicts the reversal to make up for the valve's and the gyro's lag.
 
     Parameters (all from the model file; Table 2 / spec values in brackets):
       pos_kp [1/s] (5), pos_ki [1/s^2] (0), vel_kp [-] (1.2; rad/s -> rad/s),
@@ -175,13 +188,16 @@ class CascadeController(Fragment):
       k_s [m per rad/s] (spool demand per rad/s, computed from the plant by the system),
       dither_amp [m] (0.325e-3; 0 = off), dither_hz [Hz] (140),
       lpfb_tau [s] (0.0445, spec choice (2.4)), k_pf [m/Pa] (0 = off; the thesis's
-        1e-7 mm/Pa is 1e-10 m/Pa; either sign allowed, spec 3).
+        1e-7 mm/Pa is 1e-10 m/Pa; either sign allowed, spec 3),
+      k_fc [m s] (0 = off), fc_lead [s], fc_rate [rad/s], fc_tau [s] (friction
+        feed-forward; project choices in the model file).
     States: I_pos [rad s], I_vel [rad], d_filt [rad/s] (filtered e_omega),
-      gff_x1 [rad/s], gff_x2 [rad/s^2], gff_x3 [rad/s^3], hp_z [Pa] (low-passed p_L).
+      gff_x1 [rad/s], gff_x2 [rad/s^2], gff_x3 [rad/s^3], hp_z [Pa] (low-passed p_L),
+      fc_d [rad/s] (low-passed w_des), fc_z [-] (low-passed sgn).
     Ports (signal): inputs theta_ref [rad], rate_ref [rad/s], theta_meas [rad]
       (inclinometer), omega_meas [rad/s] (barrel gyro), omega_hull [rad/s] (hull gyro),
       p_load [Pa] (p_a - p_b); output demand [m] (= x_d, to the valve).
-    Outputs: e_theta, omega_c, e_omega, u, gff, u_ff, u_total, dither, p_hp, x_d.
+    Outputs: e_theta, omega_c, e_omega, u, gff, u_ff, u_total, dither, p_hp, x_fc, x_d.
     """
 
     def __init__(self, name="controller", doc=""):
@@ -217,6 +233,14 @@ class CascadeController(Fragment):
                 bounds=STRICT_POS, source="thesis (2.4), spec 3 [choice]")
         kpf = P("k_pf", "m/Pa", doc="load-pressure feedback gain (0 = off)", bounds=FREE,
                 source="thesis App. 3 LPFB, spec 3 [choice] 0")
+        kfc = P("k_fc", "m s", doc="friction feed-forward impulse per unit change of its "
+                "smoothed sign (0 = off)", bounds=POS, source="project [choice] 0 (off)")
+        fcl = P("fc_lead", "s", doc="friction feed-forward prediction horizon", bounds=POS,
+                source="project [choice]")
+        fcw = P("fc_rate", "rad/s", doc="friction feed-forward sign width", bounds=STRICT_POS,
+                source="project [choice]")
+        fct = P("fc_tau", "s", doc="friction feed-forward impulse time constant",
+                bounds=STRICT_POS, source="project [choice]")
 
         I_pos = self.state("I_pos", "rad s", doc="integral of the position error")
         I_vel = self.state("I_vel", "rad", doc="integral of the rate error")
@@ -225,6 +249,8 @@ class CascadeController(Fragment):
              self.state("gff_x2", "rad/s^2", doc="d gff_x1/dt"),
              self.state("gff_x3", "rad/s^3", doc="d gff_x2/dt")]
         hp_z = self.state("hp_z", "Pa", nominal=1e6, doc="load pressure low-passed by 1/(tau s+1)")
+        fc_d = self.state("fc_d", "rad/s", doc="needed relative rate low-passed by N/(s+N)")
+        fc_z = self.state("fc_z", "", doc="friction sign low-passed by 1/(fc_tau s+1)")
 
         th_ref, rate_ref = self.port("theta_ref", SIGNAL), self.port("rate_ref", SIGNAL)
         th_meas, w_meas = self.port("theta_meas", SIGNAL), self.port("omega_meas", SIGNAL)
@@ -253,12 +279,18 @@ class CascadeController(Fragment):
         dither = damp * ca.sin(TWO_PI * dhz * _t)
         self.equation(self.der(hp_z) - (p_load.value - hp_z) / tau, "LPFB high-pass")
         p_hp = p_load.value - hp_z
-        x_d = ks * u_total + dither - kpf * p_hp
+        # friction feed-forward
+        w_des = rate_ref.value - w_hull.value
+        self.equation(self.der(fc_d) - N * (w_des - fc_d), "friction feed-forward derivative")
+        sgn = ca.tanh((w_des + fcl * N * (w_des - fc_d)) / fcw)
+        self.equation(self.der(fc_z) - (sgn - fc_z) / fct, "friction feed-forward impulse")
+        x_fc = kfc * (sgn - fc_z) / fct
+        x_d = ks * u_total + dither - kpf * p_hp + x_fc
         self.equation(demand.value - x_d, "spool demand")
 
         for k, v in (("e_theta", e_th), ("omega_c", omega_c), ("e_omega", e_w), ("u", u),
                      ("gff", gff), ("u_ff", u_ff), ("u_total", u_total), ("dither", dither),
-                     ("p_hp", p_hp), ("x_d", x_d)):
+                     ("p_hp", p_hp), ("x_fc", x_fc), ("x_d", x_d)):
             self.output(k, v)
 
 
@@ -286,6 +318,10 @@ def _param(params: Mapping, name: str, prefix: str):
                      + (f" (looked for {prefix}.{name} and {name})" if prefix else ""))
 
 
+def _tanh(x):
+    return ca.tanh(x) if _symbolic(x) else math.tanh(x)
+
+
 def controller_operating_point(params: Mapping, omega_hull0, p_load0, *, omega_meas0=None,
                                rate_ref0=0.0, balance_position_integral=False,
                                prefix: str = "") -> dict:
@@ -310,8 +346,10 @@ def controller_operating_point(params: Mapping, omega_hull0, p_load0, *, omega_m
       gff_x  = (omega_hull0, 0, 0) = -A^-1 B omega_hull0 (gff = (n0/d0) omega_hull0);
       I_vel  = (k_dff gff - vel_kp e_omega) / vel_ki when vel_ki != 0 (so u_total = 0),
                else 0;
-      hp_z   = p_load0 (high-pass output zero).
-    Then x_d(0) = k_s u_total(0) + dither(0) - k_pf p_hp(0) = 0 (dither(0) = sin 0 = 0).
+      hp_z   = p_load0 (high-pass output zero);
+      fc_d   = rate_ref0 - omega_hull0, fc_z = tanh(fc_d / fc_rate) (no friction impulse).
+    Then x_d(0) = k_s u_total(0) + dither(0) - k_pf p_hp(0) + x_fc(0) = 0 (dither(0) =
+    sin 0 = 0).
     I_pos' = e_theta = 0 always; I_vel' = e_omega(0), which is 0 only if the position loop
     can command omega_meas0: with pos_ki = 0 (Table 2) and omega_meas0 != k_vff rate_ref0
     no controller state makes it zero (the barrel is not in equilibrium then anyway).
@@ -342,6 +380,7 @@ def controller_operating_point(params: Mapping, omega_hull0, p_load0, *, omega_m
     out = {"I_pos": I_pos, "I_vel": I_vel, "d_filt": e_w,
            "gff_x1": omega_hull0, "gff_x2": 0.0 * omega_hull0, "gff_x3": 0.0 * omega_hull0,
            "hp_z": p_load0,
+           "fc_d": rate_ref0 - omega_hull0, "fc_z": _tanh((rate_ref0 - omega_hull0) / g("fc_rate")),
            "e_theta": 0.0, "omega_c": omega_c, "e_omega": e_w, "gff": gff, "u": u,
            "u_total": u_total, "x_d": g("k_s") * u_total, "der_I_vel": e_w}
     return {f"{prefix}.{k}" if prefix else k: v for k, v in out.items()}
