@@ -19,7 +19,7 @@ def register(sub):
     s.add_argument("--from", dest="start", default=None, metavar="FILE",
                    help="start gains (a gains TOML; default: the model file's, Table 2, with a free "
                    "k_fc at its physical value, tune.friction_ff_start)")
-    s.add_argument("--max-iter", type=int, default=30, metavar="N", help="SLSQP iterations (default 30)")
+    s.add_argument("--max-iter", type=int, default=30, metavar="N", help="SQP iterations (default 30)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes for the road cases (default: cores)")
     s.add_argument("--no-gradient-check", action="store_true", help="skip the finite-difference check")

@@ -13,9 +13,13 @@ Problem (all of it stated in the model file's [tune] table or an --objective TOM
 
 ISE_c = integral of the squared stabilisation error of road case c, PEAK_c its (smooth)
 peak after the settling time; ITAE = integral of t |e| of a step clear of the stops. Maxima are aggregated smoothly
-(Kreisselmeier-Steinhauser), so every function has a gradient. The NLP is solved by
-scipy's SLSQP on variables scaled to [0, 1] by their bounds; the road cases run in
-parallel worker processes.
+(Kreisselmeier-Steinhauser), so every function has a gradient. The NLP is solved by a
+trust-region SQP (`optimise`; its quadratic subproblems by scipy's SLSQP) on variables
+scaled to [0, 1] by their bounds; the road cases run in parallel worker processes.
+
+The gains g are those of simulate.GAINS: position PI, velocity PID, k_vff, k_dff, k_pf
+and the friction feed-forward's k_fc and fc_lead (components/controller.py). Table 2 has
+no friction feed-forward; a free k_fc starts at its physical size (friction_ff_start).
 """
 from __future__ import annotations
 
@@ -508,6 +512,13 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
         check_free(free, obj.bounds, "--free")
         obj.free = list(free)
     base = ElevationAxis(model, road="sine")
+    for i, c in enumerate(obj.cases):
+        if not c.duration_s > base.settle_s:
+            raise InputError(f"{obj.source}: tune.cases[{i}].duration_s = {c.duration_s:g} s must "
+                             f"exceed the model's settling time {base.settle_s:g} s (options.settle_s)")
+    if not obj.step.time_s + obj.step.rise_s < obj.step.duration_s:
+        raise InputError(f"{obj.source}: tune.step.duration_s = {obj.step.duration_s:g} s must exceed "
+                         f"time_s + rise_s = {obj.step.time_s + obj.step.rise_s:g} s")
     g0 = {k: base.values[f"controller.{k}"] for k in GAINS}
     g0.update(start or {})
     start_from = "--from file" if start else "model file (Table 2)"

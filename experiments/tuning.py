@@ -56,7 +56,7 @@ CHANGE = 0.20
 #: The case whose limits are analysed (acceptance: ISO 8608 class C at 40 km/h).
 FOCUS = ("C", 40)
 #: Diagnostics on the focus case: one limit removed at a time (explanation only).
-DIAG_LABELS = {"T_c = 0": "Coulomb friction off",
+DIAG_LABELS = {"T_c = 0": "Coulomb friction off (and the friction feed-forward with it)",
                "mode damped": "hydraulic mode damped: cross-port leakage C_leak = 3e-12 m^3/(s Pa)",
                "valve 4x faster": "valve K x4, T / 4 (both spool poles 4x faster)",
                "gyros 300 Hz": "both gyros wn x10 (300 Hz)"}
@@ -65,7 +65,7 @@ C_LEAK_DIAG = 3e-12                     # m^3/(s Pa): damping 0.18 (Table 2 gain
 
 def diag_overrides(v: dict) -> dict:
     """{diagnostic: parameter overrides} from the nominal values `v`."""
-    return {"T_c = 0": {"joint.T_c": 0.0},
+    return {"T_c = 0": {"joint.T_c": 0.0, "controller.k_fc": 0.0},
             "mode damped": {"cylinder.C_leak": C_LEAK_DIAG},
             "valve 4x faster": {"valve.K": 4 * v["valve.K"], "valve.T": v["valve.T"] / 4},
             "gyros 300 Hz": {"gyro_barrel.wn": 10 * v["gyro_barrel.wn"],
@@ -404,8 +404,8 @@ def limits_text(n):
            f"Table 2, +-2 ms: {pct(a2['sq_err_frac'])} in {pct(a2['time_frac'])}).")
     if fa is not None and fb is not None:
         small = max(abs(fa), abs(fb)) < 0.1
-        txt += (f" Without Coulomb friction (diagnostic) the RMS error changes by {sg(fb)} "
-                f"(tuned) and {sg(fa)} (Table 2)"
+        txt += (f" Without Coulomb friction (diagnostic; its feed-forward off too) the RMS "
+                f"error changes by {sg(fb)} (tuned) and {sg(fa)} (Table 2)"
                 + ((", so on this road friction is not what limits it"
                     + (": the reversals mark where the error is large (the relative rate "
                        "reverses with the hull motion), but the friction torque is not what "
@@ -523,9 +523,9 @@ def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, sa
                 f"{a['name']} (peak {b['metrics']['peak_mrad'] / a['metrics']['peak_mrad']:.2f}, "
                 f"RMS {b['metrics']['rms_mrad'] / a['metrics']['rms_mrad']:.2f})" for a, b in bad)
                 + ". The tuner's objective sums each case's integral of squared error and a "
-                "smooth peak (`peak_weight` in the model file's [tune] table); the README "
-                "gives runs with the peaks weighted ten times and with the constraints "
-                "relaxed, and what limits the peak at the road's reversals.")
+                "smooth peak (`peak_weight` in the model file's [tune] table); the peaks "
+                "form where the barrel sticks to the hull at the road's reversals (the "
+                "friction feed-forward, k_fc and fc_lead, is what acts on them).")
     L += ["", "Figure: `tuning.png` (peak and RMS errors, both gain sets, log scale).", ""]
     return "\n".join(L)
 

@@ -24,7 +24,7 @@ import scipy.io
 
 from barrel_ocp.cli import main
 from barrel_ocp.simulate import simulate
-from barrel_ocp.systems.elevation_axis import ElevationAxis
+from barrel_ocp.systems.elevation_axis import ElevationAxis, friction_impulse
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "elevation_axis.toml"
 DEG = math.pi / 180
@@ -67,6 +67,34 @@ def test_static_equilibrium_valve_centred_no_road():
     # the actuator torque carries the unbalance; the joint takes nothing
     np.testing.assert_allclose(res.value("crank.torque"), 250.0 * 9.81 * 0.25, rtol=1e-9)
     assert np.max(np.abs(res.value("joint.joint_torque"))) <= 1e-6
+
+
+def test_friction_impulse_moves_the_locked_actuator_torque_by_T_c():
+    """friction_impulse(theta_r) is the spool impulse that moves the actuator torque by
+    T_c with the barrel locked to the hull. With every feedback gain and the
+    disturbance feed-forward off, the only spool demand is the friction feed-forward's
+    impulse at the start of the sine road (the hull accelerates from zero rate at
+    t = 0); while the barrel stays stuck the actuator torque must follow
+    T_c / friction_impulse times the integral of x3, in the direction that carries the
+    friction of the relative motion to come (omega_r = -omega_h)."""
+    off = {f"controller.{k}": 0.0
+           for k in ("pos_kp", "pos_ki", "vel_kp", "vel_ki", "vel_kd", "k_vff", "k_dff")}
+    ax = ElevationAxis(dither=False, overrides=off, dt=1e-4)
+    kfc = friction_impulse(ax.values)
+    assert 1e-9 < kfc < 1e-7                          # m s: a few um of spool for 10 ms
+    res = ax.run(0.1, {"road.speed": 20 / 3.6, "controller.k_fc": kfc})
+    t, x3, torque = res.t, res.state("valve.x3"), res.value("crank.torque")
+    stuck = t < (res.events[0].t if res.events else t[-1])
+    direction = int(-np.sign(res.value("road.alpha")[0]))
+    # at the run's start: the road tilts the hull, theta_r(0) = -theta_h(0) = -6 mrad
+    k0 = friction_impulse(ax.values, res.state("joint.theta_r")[0], direction)
+    T_c = ax.values["joint.T_c"]
+    impulse = np.concatenate([[0.0], np.cumsum(0.5 * (x3[1:] + x3[:-1]) * np.diff(t))])
+    sel = stuck & (t > 0.02)
+    assert sel.sum() > 100
+    assert np.all(np.sign(impulse[sel]) == direction)
+    np.testing.assert_allclose((torque - torque[0])[sel], T_c * impulse[sel] / k0, rtol=3e-3)
+    assert k0 == pytest.approx(kfc, rel=0.1)          # the mean of both directions
 
 
 # ------------------------------------------------------------------ initial state (7a)

@@ -10,7 +10,8 @@ from barrel_ocp.cli import main
 from barrel_ocp.core import Fragment, HybridIntegrator, assemble
 from barrel_ocp.params import load_model, write_toml
 from barrel_ocp.simulate import read_gains, simulate
-from barrel_ocp.tune import Damping, Evaluator, ks_max, load_objective, optimise
+from barrel_ocp.systems.elevation_axis import ElevationAxis, friction_impulse
+from barrel_ocp.tune import Damping, Evaluator, ks_max, load_objective, optimise, tune
 
 
 class _LQPlant:
@@ -185,6 +186,21 @@ def _objective_file(tmp_path, text):
     return str(p)
 
 
+@pytest.mark.parametrize("start", ["physical", "model"])
+def test_free_friction_feedforward_starts_at_its_physical_impulse(start):
+    """Table 2 has no friction feed-forward; a free k_fc starts at friction_impulse (the
+    impulse that moves the locked actuator's torque by T_c), or at the model file's 0."""
+    obj = load_objective()
+    obj.cases = obj.cases[:1]
+    obj.cases[0].duration_s = 2.5
+    obj.step.duration_s = 0.3
+    obj.free, obj.friction_ff_start = ["k_fc"], start
+    res = tune(objective=obj, max_iter=0, workers=1, check_gradient=False)
+    expect = friction_impulse(ElevationAxis(dither=False).values) if start == "physical" else 0.0
+    assert res.gains_initial["k_fc"] == expect
+    assert res.gains == res.gains_initial and ("physical" in res.start_from) == (start == "physical")
+
+
 @pytest.mark.parametrize("text, needle", [
     ("", "no [tune] table"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [1.0, 0.5]\n[[tune.cases]]\nspeed_kmh = 20\n", "lo < hi"),
@@ -193,6 +209,12 @@ def _objective_file(tmp_path, text):
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n", "no road cases"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 'fast'\n", "not a finite number"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [2, 3]\n[[tune.cases]]\nspeed_kmh = 20\n", "outside its bounds"),
+    ("[tune]\nfriction_ff_start = 'zero'\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n"
+     "[[tune.cases]]\nspeed_kmh = 20\n", "friction_ff_start"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 20\n"
+     "duration_s = 1.5\n", "settling time"),
+    ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[tune.step]\ntime_s = 1.0\n"
+     "duration_s = 1.0\n[[tune.cases]]\nspeed_kmh = 20\n", "tune.step.duration_s"),
     ("[tune\n", "malformed TOML"),
 ])
 def test_bad_objective_files_exit_2(tmp_path, capsys, text, needle):

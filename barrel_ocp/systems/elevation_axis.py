@@ -95,7 +95,7 @@ def spool_scale(v: dict, theta_r=0.0) -> float:
     return 1.0 / (0.5 * (gains[0] + gains[1]))
 
 
-def friction_impulse(v: dict, theta_r=0.0) -> float:
+def friction_impulse(v: dict, theta_r=0.0, direction=0) -> float:
     """The friction feed-forward's physical gain k_fc [m s]: the spool-demand impulse
     (integral of x_d dt; the valve's DC gain is 1, so also of x3 dt) that moves the
     actuator torque by T_c with the barrel locked to the hull at theta_r, from the static
@@ -104,7 +104,8 @@ def friction_impulse(v: dict, theta_r=0.0) -> float:
     Locked rod: p_a' = beta/V_a Q_a, p_b' = -beta/V_b Q_b, so the force rate per spool
     opening is c_F = Kv beta (A_a sqrt(dp_a)/V_a + A_b sqrt(dp_b)/V_b), with the orifice
     drops of the opening direction (x3 > 0: p_s - p_a and p_b - p_e; x3 < 0: p_a - p_e
-    and p_s - p_b), and k_fc = T_c / (arm c_F), the mean of the two directions.
+    and p_s - p_b), and k_fc = T_c / (arm c_F): for direction +1 (raising the torque,
+    x3 > 0) or -1, or their mean (direction 0; one k_fc serves both).
     Linear in the impulse: exact for impulses that change the pressures little (T_c is
     about 1 bar of load pressure here)."""
     Kv = valve_gain(v["valve.Cd"], v["valve.w"], v["valve.rho"])
@@ -118,7 +119,7 @@ def friction_impulse(v: dict, theta_r=0.0) -> float:
     k = [v["joint.T_c"] / (arm * Kv * v["cylinder.beta"]
                            * (Aa * math.sqrt(da) / Va + Ab * math.sqrt(db) / Vb))
          for da, db in ((ps - pa, pb - pe), (pa - pe, ps - pb))]
-    return 0.5 * (k[0] + k[1])
+    return {1: k[0], -1: k[1], 0: 0.5 * (k[0] + k[1])}[direction]
 
 
 class ElevationAxis:
