@@ -186,19 +186,22 @@ def _objective_file(tmp_path, text):
     return str(p)
 
 
-@pytest.mark.parametrize("start", ["physical", "model"])
-def test_free_friction_feedforward_starts_at_its_physical_impulse(start):
+@pytest.mark.parametrize("start, free", [("physical", ["k_fc"]), ("model", ["k_fc"]),
+                                         ("physical", ["vel_kp"])])
+def test_free_friction_feedforward_starts_at_its_physical_impulse(start, free):
     """Table 2 has no friction feed-forward; a free k_fc starts at friction_impulse (the
-    impulse that moves the locked actuator's torque by T_c), or at the model file's 0."""
+    impulse that moves the locked actuator's torque by T_c), or at the model file's 0;
+    a frozen k_fc stays at the model file's 0."""
     obj = load_objective()
     obj.cases = obj.cases[:1]
     obj.cases[0].duration_s = 2.5
     obj.step.duration_s = 0.3
-    obj.free, obj.friction_ff_start = ["k_fc"], start
+    obj.free, obj.friction_ff_start = free, start
     res = tune(objective=obj, max_iter=0, workers=1, check_gradient=False)
-    expect = friction_impulse(ElevationAxis(dither=False).values) if start == "physical" else 0.0
+    physical = start == "physical" and "k_fc" in free
+    expect = friction_impulse(ElevationAxis(dither=False).values) if physical else 0.0
     assert res.gains_initial["k_fc"] == expect
-    assert res.gains == res.gains_initial and ("physical" in res.start_from) == (start == "physical")
+    assert res.gains == res.gains_initial and ("physical" in res.start_from) == physical
 
 
 @pytest.mark.parametrize("text, needle", [

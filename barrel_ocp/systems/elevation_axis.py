@@ -108,13 +108,10 @@ def friction_impulse(v: dict, theta_r=0.0, direction=0) -> float:
     x3 > 0) or -1, or their mean (direction 0; one k_fc serves both).
     Linear in the impulse: exact for impulses that change the pressures little (T_c is
     about 1 bar of load pressure here)."""
+    from ..linear import static_pressures
     Kv = valve_gain(v["valve.Cd"], v["valve.w"], v["valve.rho"])
-    y_p, arm = crank_kinematics(theta_r, v["crank.a"], v["crank.r"], v["crank.alpha_10"],
-                                v["crank.y_c"])
+    pa, pb, y_p, arm = static_pressures(v, theta_r)
     Aa, Ab, ps, pe = v["cylinder.A_a"], v["cylinder.A_b"], v["valve.p_s"], v["valve.p_e"]
-    Tu = v["unbalance.m_b"] * v["unbalance.g"] * v["unbalance.l_g"] * math.cos(theta_r)
-    pa = (Tu / arm + ps * Ab) / (Aa + Ab)
-    pb = ps - pa
     Va, Vb = Aa * (y_p + v["cylinder.dd"]), Ab * (v["cylinder.L_s"] - y_p + v["cylinder.dd"])
     k = [v["joint.T_c"] / (arm * Kv * v["cylinder.beta"]
                            * (Aa * math.sqrt(da) / Va + Ab * math.sqrt(db) / Vb))
