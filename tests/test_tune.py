@@ -213,11 +213,11 @@ def test_free_friction_feedforward_starts_at_its_physical_impulse(start, free):
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 'fast'\n", "not a finite number"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [2, 3]\n[[tune.cases]]\nspeed_kmh = 20\n", "outside its bounds"),
     ("[tune]\nfriction_ff_start = 'zero'\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n"
-     "[[tune.cases]]\nspeed_kmh = 20\n", "friction_ff_start"),
+     + "[[tune.cases]]\nspeed_kmh = 20\n", "friction_ff_start"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[[tune.cases]]\nspeed_kmh = 20\n"
-     "duration_s = 1.5\n", "settling time"),
+     + "duration_s = 1.5\n", "settling time"),
     ("[tune]\nfree = ['vel_kp']\n[tune.bounds]\nvel_kp = [0.1, 2]\n[tune.step]\ntime_s = 1.0\n"
-     "duration_s = 1.0\n[[tune.cases]]\nspeed_kmh = 20\n", "tune.step.duration_s"),
+     + "duration_s = 1.0\n[[tune.cases]]\nspeed_kmh = 20\n", "tune.step.duration_s"),
     ("[tune\n", "malformed TOML"),
 ])
 def test_bad_objective_files_exit_2(tmp_path, capsys, text, needle):
