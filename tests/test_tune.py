@@ -93,6 +93,11 @@ GAINS0 = {"pos_kp": 5.0, "pos_ki": 0.0, "vel_kp": 1.2, "vel_ki": 5.0, "vel_kd": 
           "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0, "k_fc": 0.0, "fc_lead": 0.05}
 
 
+def _road_pm(ev, case, gains, free, k, h):
+    """The road case without gradients at gains[k] + h and gains[k] - h."""
+    return [ev.road_case(case, dict(gains, **{k: gains[k] + d}), free, grad=False) for d in (h, -h)]
+
+
 def test_objective_gradient_through_events_against_central_differences(short_problem):
     obj, ev = short_problem
     free = ["vel_kp", "vel_ki", "k_dff"]
@@ -103,11 +108,7 @@ def test_objective_gradient_through_events_against_central_differences(short_pro
         # short slips whose times are sensitive: a step of 1e-3 keeps the differences
         # clear of the event-location noise.
         h = 1e-3 * max(1.0, abs(GAINS0[k]))
-        gp, gm = dict(GAINS0), dict(GAINS0)
-        gp[k] += h
-        gm[k] -= h
-        rp = ev.road_case(obj.cases[0], gp, free, grad=False)
-        rm = ev.road_case(obj.cases[0], gm, free, grad=False)
+        rp, rm = _road_pm(ev, obj.cases[0], GAINS0, free, k, h)
         assert rp["events"] == rm["events"] == r["events"]
         fd = (rp["ise"] - rm["ise"]) / (2 * h)
         assert r["d_ise"][i] == pytest.approx(fd, rel=1e-3, abs=1e-6 * abs(r["ise"]))
@@ -127,11 +128,7 @@ def test_friction_feedforward_gradient_through_events(short_problem):
         # a step of 1 %: smaller ones show the event-location noise (fc_lead moves the
         # ISE by only 0.3 % per 100 % here)
         h = 1e-2 * base[k]
-        gp, gm = dict(base), dict(base)
-        gp[k] += h
-        gm[k] -= h
-        rp = ev.road_case(obj.cases[0], gp, free, grad=False)
-        rm = ev.road_case(obj.cases[0], gm, free, grad=False)
+        rp, rm = _road_pm(ev, obj.cases[0], base, free, k, h)
         assert rp["events"] == rm["events"] == r["events"]
         fd = (rp["ise"] - rm["ise"]) / (2 * h)
         assert r["d_ise"][i] == pytest.approx(fd, rel=3e-3)
