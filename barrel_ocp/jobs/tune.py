@@ -318,10 +318,10 @@ def kkt(ev, z, names=None, gain_names=None, grad_ref=0.0) -> dict:
     n = len(z)
     names = names or [f"c{i}" for i in range(len(c))]
     gain_names = gain_names or [f"z{j}" for j in range(n)]
-    rows, vals, labels = [], [], []
+    rows, vals, labels, index = [], [], [], []
     for i, ci in enumerate(c):
         if ci <= ACTIVE_TOL:
-            rows.append(J[i]), vals.append(ci), labels.append(names[i])
+            rows.append(J[i]), vals.append(ci), labels.append(names[i]), index.append(i)
     for j in range(n):
         e = np.zeros(n)
         if z[j] <= ACTIVE_TOL:
@@ -336,11 +336,14 @@ def kkt(ev, z, names=None, gain_names=None, grad_ref=0.0) -> dict:
     den = max(gn, grad_ref)
     res = float(np.linalg.norm(g - A.T @ lam))
     vals = np.array(vals)
+    mult = np.zeros(len(c))
+    mult[index] = lam[:len(index)]
     out = {"stationarity": res / den if den > 0 else 0.0,
            "complementarity": float(np.max(lam * np.abs(vals))) / den if len(lam) and den > 0 else 0.0,
            "feasibility": float(max(0.0, -np.min(c) if len(c) else 0.0, -np.min(z), np.max(z) - 1)),
            "grad_norm": gn, "grad_ref": grad_ref, "lagrangian_grad_norm": res,
-           "active": {k: float(m) for k, m in zip(labels, lam)}}
+           "active": {k: float(m) for k, m in zip(labels, lam)},
+           "multipliers": [float(m) for m in mult]}
     out["passed"] = all(out[k] <= t for k, t in KKT_TOL.items())
     return out
 
@@ -443,56 +446,70 @@ class Tuner:
         return (np.array([gains[k] for k in self.free]) - self.lo) / (self.hi - self.lo)
 
     def _run_all(self, gains, grad, tight=False):
-        tasks = [("road", i, gains, self.free, grad, tight) for i in range(len(self.obj.cases))]
-        tasks.append(("step", 0, gains, self.free, grad, tight))
-        self.counts["plain_tight" if tight else "sensitivity" if grad else "plain"] += 1
+        return self._run_many([gains], grad, tight)[0]
+
+    def _run_many(self, gains_list, grad, tight=False):
+        """[(road case results, step result)] of every gains dict, all cases of all points
+        in one batch over the workers."""
+        m = len(self.obj.cases) + 1
+        tasks = [t for gains in gains_list for t in
+                 [("road", i, gains, self.free, grad, tight) for i in range(m - 1)]
+                 + [("step", 0, gains, self.free, grad, tight)]]
+        self.counts["plain_tight" if tight else "sensitivity" if grad else "plain"] += len(gains_list)
         res = self.pool.map(_work, tasks, chunksize=1) if self.pool else [_work(t) for t in tasks]
-        return res[:-1], res[-1]
+        return [(res[j * m:(j + 1) * m - 1], res[(j + 1) * m - 1]) for j in range(len(gains_list))]
 
     def evaluate(self, z, grad=True):
         """Objective, constraints (>= 0) and, with `grad`, their gradients in scaled
         variables. Cached by the exact z (no rounding: a point is never mistaken for a
         nearby one)."""
-        z = np.asarray(z, float)
+        return self.evaluate_many([z], grad)[0]
+
+    def evaluate_many(self, zs, grad=True):
+        """`evaluate` at every z of `zs`, the simulations of all of them in one batch."""
+        zs = [np.asarray(z, float) for z in zs]
         grad = grad or self.eager
-        key = (z.tobytes(), grad)
-        if key in self._cache:
-            return self._cache[key]
-        gains = self.gains(z)
-        zeta, fz, dzeta, zero = self.damping.min_damping(gains, self.free if grad else None)
+        keys = [(z.tobytes(), grad) for z in zs]
         ob = self.obj
-        if zeta <= 0 and not grad and self.scale0 is not None:
-            # An unstable linearised loop: no need to simulate it (it may not finish);
-            # a line search only needs to see that the point is worse.
-            self.counts["unstable_skipped"] += 1
-            c = np.full(len(self.constraint_names), -1.0)
-            c[1] = zeta - ob.min_damping
-            out = {"f": 1e6, "c": c, "zeta": zeta}
-            self._cache[key] = out
-            return out
-        cases, step = self._run_all(gains, grad)
-        if self.scale0 is None:
-            self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30),
-                           [max(c["peak"], 1e-30) for c in cases])
-        f = self._f(cases, step)
-        cons = [ob.overshoot_max - step["overshoot"], zeta - ob.min_damping]
-        if ob.spool_limit:
-            cons += [1.0 - r["spool"] for r in cases]
-        out = {"f": f, "c": np.array(cons), "cases": cases, "step": step, "gains": gains,
-               "zeta": zeta, "zeta_hz": fz, "zero_modes": zero}
-        if grad:
-            J = self.hi - self.lo                       # d gain / d z
-            s_c, s_s, s_p = self.scale0
-            df = sum(c.weight * (r["d_ise"] / s + ob.peak_weight * r["d_peak"] / sp)
-                     for c, r, s, sp in zip(ob.cases, cases, s_c, s_p)) \
-                + ob.step.weight * step["d_itae"] / s_s
-            dc = [-step["d_overshoot"], dzeta]
+        todo = {}
+        for z, key in zip(zs, keys):
+            if key in self._cache or key in todo:
+                continue
+            gains = self.gains(z)
+            zeta, fz, dzeta, zero = self.damping.min_damping(gains, self.free if grad else None)
+            if zeta <= 0 and not grad and self.scale0 is not None:
+                # An unstable linearised loop: no need to simulate it (it may not finish);
+                # a line search only needs to see that the point is worse.
+                self.counts["unstable_skipped"] += 1
+                c = np.full(len(self.constraint_names), -1.0)
+                c[1] = zeta - ob.min_damping
+                self._cache[key] = {"f": 1e6, "c": c, "zeta": zeta}
+                continue
+            todo[key] = (gains, zeta, fz, dzeta, zero)
+        runs = self._run_many([v[0] for v in todo.values()], grad) if todo else []
+        for (key, (gains, zeta, fz, dzeta, zero)), (cases, step) in zip(todo.items(), runs):
+            if self.scale0 is None:
+                self.scale0 = ([max(c["ise"], 1e-30) for c in cases], max(step["itae"], 1e-30),
+                               [max(c["peak"], 1e-30) for c in cases])
+            f = self._f(cases, step)
+            cons = [ob.overshoot_max - step["overshoot"], zeta - ob.min_damping]
             if ob.spool_limit:
-                dc += [-r["d_spool"] for r in cases]
-            out["df"] = df * J
-            out["dc"] = np.array(dc) * J[None, :]
-        self._cache[key] = out
-        return out
+                cons += [1.0 - r["spool"] for r in cases]
+            out = {"f": f, "c": np.array(cons), "cases": cases, "step": step, "gains": gains,
+                   "zeta": zeta, "zeta_hz": fz, "zero_modes": zero}
+            if grad:
+                J = self.hi - self.lo                       # d gain / d z
+                s_c, s_s, s_p = self.scale0
+                df = sum(c.weight * (r["d_ise"] / s + ob.peak_weight * r["d_peak"] / sp)
+                         for c, r, s, sp in zip(ob.cases, cases, s_c, s_p)) \
+                    + ob.step.weight * step["d_itae"] / s_s
+                dc = [-step["d_overshoot"], dzeta]
+                if ob.spool_limit:
+                    dc += [-r["d_spool"] for r in cases]
+                out["df"] = df * J
+                out["dc"] = np.array(dc) * J[None, :]
+            self._cache[key] = out
+        return [self._cache[key] for key in keys]
 
     def _f(self, cases, step) -> float:
         """sum_c w_c (ISE_c/ISE_c0 + w_peak peak_c/peak_c0) + w_s ITAE/ITAE_0."""
@@ -579,7 +596,38 @@ class _Stop(Exception):
     """Raised when the first-order optimality test passes at a new iterate."""
 
 
-def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True, step0=0.05):
+def lagrangian_hessian(problem, z, lam, h=1e-3):
+    """Forward-difference Hessian of the Lagrangian f - lam . c at z (symmetrised) from
+    n gradient evaluations at z + h e_i (z - h e_i where that would leave [0, 1]); a
+    problem with `evaluate_many(zs, grad)` evaluates them in one batch."""
+    z = np.asarray(z, float)
+    n = len(z)
+    steps = np.where(z + h <= 1.0, h, -h)
+    pts = [z + steps[i] * np.eye(n)[i] for i in range(n)]
+    many = getattr(problem, "evaluate_many", None)
+    evs = many(pts, True) if many else [problem.evaluate(p, True) for p in pts]
+    ev0 = problem.evaluate(z, True)
+
+    def gl(e):
+        return e["df"] - lam @ e["dc"] if len(lam) else e["df"]
+    g0 = gl(ev0)
+    H = np.column_stack([(gl(e) - g0) / s for e, s in zip(evs, steps)])
+    return (H + H.T) / 2
+
+
+def preconditioner(H, floor=1e-3):
+    """T with T' |H| T = I: |H| is H with its eigenvalues replaced by their absolute
+    values, floored at `floor` x the largest (a saddle-free Newton metric); None if H
+    carries no curvature."""
+    w, V = np.linalg.eigh(H)
+    top = float(np.max(np.abs(w))) if len(w) else 0.0
+    if not (top > 0 and np.all(np.isfinite(w))):
+        return None
+    return V / np.sqrt(np.maximum(np.abs(w), floor * top))
+
+
+def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True, step0=0.05,
+             refresh=20, fd_step=1e-3):
     """Minimise problem's objective over z in [0, 1]^n subject to its constraints c >= 0
     by scipy's SLSQP. `problem.evaluate(z, grad)` -> {'f', 'c'} and with grad also
     {'df', 'dc'}; values come from value-only evaluations (SLSQP's line search),
@@ -587,16 +635,27 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
     may cache them). At each new iterate the first-order optimality test runs (`kkt`,
     with the problem's `constraint_names` and `free` names if it has them).
 
-    SLSQP starts from the identity as its Hessian; the objective is scaled so that its
-    first step (before the line search) moves z by about `step0` (0.05: 5 % of each range).
+    SLSQP runs in rounds of at most `refresh` iterations. Its quasi-Newton (BFGS) Hessian
+    starts from the identity; in the first round the objective is scaled so that its first
+    step (before the line search) moves z by about `step0` (0.05: 5 % of each range). A
+    round that ends without the optimality test passing hands over to the next one, which
+    restarts SLSQP from the round's last point in variables y, z = z_k + T y, with T'
+    |H_L| T = I for the Lagrangian's Hessian H_L estimated there by forward differences of
+    gradients (`lagrangian_hessian`, n gradient evaluations, multipliers from the test): its
+    identity start is then that Hessian (a Newton step), not a guess. The box becomes
+    linear constraints in y. The quasi-Newton update alone needs many iterations on this
+    problem's curved, badly scaled valleys (it crept along the overshoot constraint for
+    100 iterations with the stationarity at 0.08-0.9).
+
     `ftol` is relative to the objective at the start: SLSQP's own test (its `ftol`) gets
     ftol |f(z0)| in units of the scaled objective.
 
     Stopping rules (returned as `rule`): 'kkt' the optimality test passed (with
     `kkt_stop`); 'slsqp' SLSQP's own test (the change of f, or the step, below
-    ftol |f(z0)|, and constraint violations below that too);
-    'max_iter' its iteration limit; 'slsqp-failed' SLSQP gave up (its message says why,
-    e.g. a line search with no descent). Returns (z, history, rule, message, kkt at z)."""
+    ftol |f(z0)|, and constraint violations below that too) in a round that did not move;
+    'max_iter' the iteration limit (over all rounds); 'slsqp-failed' SLSQP gave up (its
+    message says why, e.g. a line search with no descent) in a round that did not move.
+    Returns (z, history, rule, message, kkt at z)."""
     progress = progress or (lambda m: None)
     z0 = np.clip(np.asarray(z0, float), 0.0, 1.0)
     n = len(z0)
@@ -604,8 +663,8 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
     names = (getattr(problem, "constraint_names", None), getattr(problem, "free", None))
     ref = GRAD_REF * float(np.linalg.norm(ev0["df"]))
     gmax = float(np.max(np.abs(ev0["df"]))) if n else 0.0
-    fs = step0 / gmax if gmax > 0 else 1.0
     hist, last = [], {}
+    f_tol = ftol * max(abs(ev0["f"]), 1e-300)
 
     def record(z):
         ev = problem.evaluate(z, True)
@@ -617,34 +676,64 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
         last.update(z=np.array(z, float), kkt=k)
         progress(f"iter {len(hist) - 1:3d}  objective {ev['f']:.6g}  violation {viol:.3g}  "
                  f"step {step:.3g}  stationarity {k['stationarity']:.3g}")
-        return k, ev
+        return k
 
-    def jac(z):             # called at x0 and at each accepted iterate
+    def at(z):                      # a new iterate: the optimality test
         z = np.array(z, float)
         if not (hist and np.array_equal(z, last["z"])):
-            k, _ = record(z)
-            if k["passed"] and kkt_stop:
+            if record(z)["passed"] and kkt_stop:
                 raise _Stop
-        return problem.evaluate(z, True)["df"] * fs
 
-    cons = [{"type": "ineq", "fun": lambda z: problem.evaluate(z, False)["c"],
-             "jac": lambda z: problem.evaluate(z, True)["dc"]}] if len(ev0["c"]) else []
+    zk, T, fs, used, r = z0, None, (step0 / gmax if gmax > 0 else 1.0), 0, None
     try:
-        r = scipy.optimize.minimize(
-            lambda z: problem.evaluate(z, False)["f"] * fs, z0, jac=jac, method="SLSQP",
-            bounds=[(0.0, 1.0)] * n, constraints=cons,
-            options={"maxiter": max_iter, "ftol": ftol * max(abs(ev0["f"]) * fs, 1e-300)})
+        at(zk)
+        while used < max_iter:
+            def z_of(y, zk=zk, T=T):
+                return np.clip(y if T is None else zk + T @ y, 0.0, 1.0)
+
+            def jac(y, z_of=z_of, T=T, fs=fs):
+                z = z_of(y)
+                at(z)
+                g = problem.evaluate(z, True)["df"] * fs
+                return T.T @ g if T is not None else g
+            cons = []
+            if len(ev0["c"]):
+                cons.append({"type": "ineq", "fun": lambda y, z_of=z_of: problem.evaluate(z_of(y), False)["c"],
+                             "jac": lambda y, z_of=z_of, T=T: problem.evaluate(z_of(y), True)["dc"]
+                             @ (T if T is not None else np.eye(n))})
+            if T is not None:       # the box in y
+                cons.append({"type": "ineq", "fun": lambda y, zk=zk, T=T: np.r_[zk + T @ y, 1 - zk - T @ y],
+                             "jac": lambda y, T=T: np.r_[T, -T]})
+            it = min(refresh, max_iter - used)
+            r = scipy.optimize.minimize(
+                lambda y, z_of=z_of, fs=fs: problem.evaluate(z_of(y), False)["f"] * fs,
+                np.zeros(n) if T is not None else zk, jac=jac, method="SLSQP",
+                bounds=None if T is not None else [(0.0, 1.0)] * n, constraints=cons,
+                options={"maxiter": it, "ftol": f_tol * fs})
+            used += max(int(r.nit), 1)
+            z = z_of(r.x)
+            at(z)
+            moved = not np.array_equal(z, zk)
+            if (r.status != 9 and not moved) or used >= max_iter:
+                break
+            zk = z
+            progress(f"round ends ({r.message}); Hessian of the Lagrangian by differences "
+                     f"({n} gradient evaluations)")
+            lam = np.asarray(last["kkt"]["multipliers"], float)
+            H = lagrangian_hessian(problem, zk, lam, fd_step)
+            T, fs = preconditioner(H), 1.0
+            if T is None:           # no curvature seen: the first round's scaling again
+                g = np.max(np.abs(problem.evaluate(zk, True)["df"]))
+                fs = step0 / g if g > 0 else 1.0
     except _Stop:
         it = len(hist) - 1
         return (last["z"], hist, "kkt", "the first-order optimality test passed "
                 + (f"at iteration {it}" if it else "at the start"), last["kkt"])
-    z = np.clip(r.x, 0.0, 1.0)
-    if not np.array_equal(z, last["z"]):
-        record(z)
-    if r.status == 0:
-        return z, hist, "slsqp", f"SLSQP's own test: {r.message} (ftol {ftol:g})", last["kkt"]
-    if r.status == 9:
+    z = last["z"]
+    if used >= max_iter:
         return z, hist, "max_iter", f"SLSQP's iteration limit {max_iter} reached", last["kkt"]
+    if r is not None and r.status == 0:
+        return z, hist, "slsqp", f"SLSQP's own test: {r.message} (ftol {ftol:g})", last["kkt"]
     return z, hist, "slsqp-failed", f"SLSQP stopped: {r.message}", last["kkt"]
 
 
