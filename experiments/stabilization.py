@@ -37,7 +37,7 @@ OUT = Path(__file__).resolve().parent / "out"
 MIL = metrics.MIL
 #: Thesis Section 4.5: {speed km/h: (quoted peak hull rate rad/s, error with DFF rad)}.
 THESIS = {20: (0.016, 1e-3), 40: (0.008, 6e-4)}
-#: Spec section 2: ISO 8608, Table 2 gains, rigid hull 4.6 m, 20 s, RMS [mil].
+#: Reference values for ISO 8608, Table 2 gains, rigid hull 4.6 m, 20 s, RMS [mil].
 ISO_REFERENCE_RMS_MIL = {("B", 20): 0.3, ("C", 40): 1.5}
 ISO_SEED = 1
 #: Diagnostic variants of the thesis cases (explanation only, not results).

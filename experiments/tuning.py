@@ -1,4 +1,4 @@
-"""Thesis (Table 2) gains against the gains of `barrel-ocp tune` (issue 6, item 5).
+"""Thesis (Table 2) gains against the gains of `barrel-ocp tune`.
 
     barrel-ocp tune                      # writes out/tune/gains.toml (a few minutes)
     python experiments/tuning.py         # about 5-9 min on 2 idle cores (ISO runs dominate)
@@ -481,7 +481,7 @@ def tune_note(gains_path):
 def markdown(pairs, g_thesis, g_tuned, gains_path, duration, lim, wall, jobs, same=False,
              model="elevation_axis"):
     grp = lambda g: [p for p in pairs if p[0]["group"] == g]
-    L = ["# Tuned gains against the thesis's Table 2 gains (issue 6, item 5)", "",
+    L = ["# Tuned gains against the thesis's Table 2 gains", "",
          f"Tuned gains from `{gains_path}`; Table 2 gains from the model file's defaults. Each "
          f"case is one {duration:g} s closed-loop run per gain set with dither on (as `simulate` "
          f"runs it), metrics after the {pairs[0][0]['metrics']['settle_s']:g} s settling time, "

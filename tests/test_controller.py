@@ -1,4 +1,4 @@
-"""Sensors, references and the cascade controller (spec sections 3, 6, 7, 7a): behaviour
+"""Sensors, references and the cascade controller: behaviour
 checked on assembled systems, through exact linearisation (casadi jacobians of the
 compiled right-hand side) and through simulation with the hybrid integrator."""
 

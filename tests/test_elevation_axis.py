@@ -1,4 +1,4 @@
-"""The assembled elevation axis (spec sections 2-8) and `barrel-ocp simulate`: physics, not
+"""The assembled elevation axis and `barrel-ocp simulate`: physics, not
 snapshots.
 
 - static equilibrium against a hand calculation of the unbalance load;

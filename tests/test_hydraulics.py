@@ -1,4 +1,4 @@
-"""Servo valve, cylinder and slider-crank (spec sections 3 and 4): physics checks.
+"""Servo valve, cylinder and slider-crank: physics checks.
 
 The fragments are tested standalone in small assembled systems whose other ends are
 ideal sources (pressure, flow, motion, force), so each check reads the fragment's own
@@ -24,7 +24,7 @@ from barrel_ocp.core import time as T_SYM
 from barrel_ocp.errors import InputError
 
 DEG = math.pi / 180
-# Spec sections 3 and 4 (SI).
+# Valve, cylinder and crank parameters (SI).
 VALVE = dict(K=21.8, T=0.0032, x_max=7.0e-3, va_op=6.5e-3, Cd=0.625, w=2 * 1.24e-3, rho=890.0,
              p_s=70e5, p_e=0.0, p_tr=1e4)
 AREA = math.pi * (0.07**2 - 0.032**2) / 4

@@ -1,4 +1,4 @@
-"""Rotational mechanics and the friction test bed (spec sections 5 and 9): stick/slip/stop
+"""Rotational mechanics and the friction test bed: stick/slip/stop
 physics against closed-form solutions, and sensitivities through mode changes against
 central finite differences.
 
@@ -46,7 +46,7 @@ constant_torque = lambda frag: frag.parameter("T0", "N m", doc="constant applied
 
 
 def bed(torque=None, motion=None):
-    """The friction test bed of spec section 9 (Fig. 20)."""
+    """The friction test bed (thesis Fig. 20)."""
     top = Fragment("testbed")
     hull = top.add(MotionSource("hull", motion or sine_rate()))
     joint = top.add(TrunnionJoint("joint"))
@@ -208,7 +208,7 @@ def test_hull_inertial_torque_just_above_friction_slips_at_the_2_17_time():
 
 def test_chained_entry_rule_leaves_stick_at_t0():
     """Case 10: T*(0) = -J A_D 2 pi f_D = -1.26 N m is already beyond -T_c at t = 0; the
-    guard makes no sign change, so only the entry check can fire it (spec section 5)."""
+    guard makes no sign change, so only the entry check can fire it."""
     s, _ = bed()
     P = case(0, 1, 0.6, 1 / 3)
     r = HybridIntegrator(s, 1e-2, **TIGHT).run(1.0, params=P)

@@ -1,4 +1,4 @@
-"""Road profiles and hull-pitch models (spec section 2): physics checks, not snapshots."""
+"""Road profiles and hull-pitch models: physics checks, not snapshots."""
 
 import json
 import math
