@@ -2,9 +2,10 @@
 against the hand-written trust-region SQP it replaced, in the same process, on the same
 problem (the default [tune] table, start, scaling, bounds and constraints).
 
-    python experiments/benchmarks/tune.py              # both, about 3-6 min on 2 idle cores
+    python experiments/benchmarks/tune.py              # both, then a complete tune() (see the README for times)
     python experiments/benchmarks/tune.py --quick      # SLSQP only
     python experiments/benchmarks/tune.py --eager      # also SLSQP with values from sensitivity runs
+    python experiments/benchmarks/tune.py --no-tune --same-as out/tune/summary.json
 
 Each method gets a fresh `Tuner` (new worker pool, empty cache) and is timed from the first
 evaluation at the start to the end of the optimisation (no gradient check). The old
@@ -82,6 +83,8 @@ def main(argv=None):
     ap.add_argument("--eager", action="store_true", help="also SLSQP with every value from a sensitivity run")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--no-tune", action="store_true", help="skip the complete tune() timing")
+    ap.add_argument("--same-as", metavar="SUMMARY", default=None,
+                    help="a `barrel-ocp tune` summary.json: say whether its gains are the SLSQP row's")
     args = ap.parse_args(argv)
     old = None if args.quick else old_optimise()
     if not args.quick and old is None:
@@ -121,8 +124,15 @@ def main(argv=None):
               f"{full['objective']:.4f}, converged {full['converged']}, gradient check "
               f"{full['gradient_check_max_rel_err']:.2e}, runs {full['runs']}, same gains as the "
               f"SLSQP row: {full['same_gains_as_benchmark_run']}")
+    same = None
+    if args.same_as:
+        import json
+        other = json.load(open(args.same_as))["gains"]
+        same = {"summary": args.same_as, "identical": other == rows[0]["gains"],
+                "max_abs_diff": {k: abs(other[k] - v) for k, v in rows[0]["gains"].items()}}
+        print(f"gains identical to {args.same_as}: {same['identical']}")
     OUT.mkdir(parents=True, exist_ok=True)
-    io.write_json(OUT / "benchmark_tune.json", {"methods": rows, "tune": full})
+    io.write_json(OUT / "benchmark_tune.json", {"methods": rows, "tune": full, "same_as": same})
     return 0
 
 
