@@ -248,15 +248,19 @@ def main(argv=None):
         w(f"| {f:g} | {thesis_data.TABLE1_GD_DB[i]:.2f} | {tab['Gd_db'][i]:.2f} | {sweep_db['Gd'][i]:.2f} "
           f"| {thesis_data.TABLE1_GU_DB[i]:.2f} | {tab['Gu_db'][i]:.2f} | {sweep_db['Gu'][i]:.2f} |")
     w("")
-    w(f"Linear and sweep agree below 15 Hz within {dev['Gd']:.1g} dB (G_d) and "
-      f"{dev['Gu']:.2g} dB (G_u). G_d agrees everywhere, also at the resonance, because the "
-      "spool does not move in that test. G_u departs near the resonance (at 26 Hz the sweep "
-      f"gives {sweep_db['Gu'][i26]:.2f} dB against {tab['Gu_db'][i26]:.2f} dB): with a 0.77 mm "
-      "spool amplitude the critical-centre valve has a flow-pressure coefficient "
-      "Kv |x3| / (2 sqrt(dp)) that the linearisation at x3 = 0 does not have, and it damps "
-      "the hydraulic mode; the same term gives the sweep's 1-3 deg of extra phase lag at "
-      "low frequency. Figure: `fr_bode.png` (lines: linearisation, fits and (3.2)-(3.3); "
-      "circles: Table 1; crosses: sine tests).\n")
+    dev_all = {k: float(np.max(np.abs(sweep_db[k] - np.asarray(tab[f"{k}_db"])))) for k in ("Gu", "Gd")}
+    amp = {k: [r["amplitude"] for r in sw[k]] for k in ("Gu", "Gd")}
+    w(f"Linear and sweep agree below 15 Hz within {dev['Gd']:.2g} dB (G_d) and "
+      f"{dev['Gu']:.2g} dB (G_u), and at every Table 1 frequency within {dev_all['Gd']:.2g} dB "
+      f"and {dev_all['Gu']:.2g} dB (at 26 Hz the sweep gives {sweep_db['Gu'][i26]:.2f} dB "
+      f"against {tab['Gu_db'][i26]:.2f} dB for G_u). The tests are small-signal: near the "
+      "hydraulic mode each input is reduced until the linearised chamber pressure swing is "
+      "at most 20 % of the lower static chamber pressure (amplitudes "
+      f"{min(amp['Gd']):.2g}-{max(amp['Gd']):.2g} rad/s hull rate, {min(amp['Gu']):.2g}-"
+      f"{max(amp['Gu']):.2g} rad/s command). At a full 0.1 rad/s the chambers of the "
+      "entrained-air fluid reach vacuum above about 13 Hz and the barrel partly decouples "
+      "from the hull: cavitation, not a frequency response. Figure: `fr_bode.png` (lines: "
+      "linearisation, fits and (3.2)-(3.3); circles: Table 1; crosses: sine tests).\n")
     w("## Fitted transfer functions (orders of (3.2)-(3.3))\n")
     w("Descending powers of s, normalised to a unit constant term of the denominator.\n")
     td = np.array(thesis_data.THESIS_DEN4) / thesis_data.THESIS_DEN4[-1]

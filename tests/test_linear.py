@@ -277,8 +277,10 @@ def test_hull_driven_closed_loop_and_feed_forward_rejection(axis):
 
 
 @pytest.mark.parametrize("which", ["Gu", "Gd"])
-def test_linear_and_sweep_agree_below_15_hz(plant, which):
-    for f in (1.0, 6.0, 13.0):
+def test_small_signal_sweep_agrees_with_the_linearisation(plant, which):
+    """Below, near and above the hydraulic mode: the sine tests' inputs are reduced so the
+    chambers stay far from vacuum, where the nonlinear model is the linear one."""
+    for f in (1.0, 6.0, 13.0, 20.0, 36.0):
         r = sweep.sweep_point(plant, f, which, cycles=3)
         H = (plant.Gu if which == "Gu" else plant.Gd)(np.array([TWO_PI * f]))[0]
         assert r["db"] == pytest.approx(20 * math.log10(abs(H)), abs=0.5)

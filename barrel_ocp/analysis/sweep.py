@@ -4,8 +4,8 @@ G_u and G_d measured as the thesis's test would, beside the exact linearisation.
 Each test runs the project's HybridIntegrator on `build_plant('sine')` (slip+ with
 T_c = 0, so the joint's zero-crossing events still happen), started on the linear model's
 periodic orbit, and fits the barrel rate by least squares with the undamped hydraulic
-ringing as a nuisance term; the tests agree with the linearisation to 0.1 dB below 20 Hz
-(G_d to 1e-3 dB everywhere).
+ringing as a nuisance term, with inputs small enough that the chambers stay far from
+vacuum (`sweep_point`).
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def _sine_fit(t, y, w, w_ring=()):
 
 def sweep_point(axis_or_plant, f_hz, which="Gu", amplitude=0.1, cycles=4, settle_cycles=1,
                 points_per_cycle=48, rtol=1e-10, atol=1e-12, start="linear", max_swing_rad=0.05,
-                max_cycles=300):
+                max_cycles=300, max_dp_frac=0.2):
     """One simulated sine test through the nonlinear plant (the project's
     HybridIntegrator on `build_plant('sine')`, slip+ with T_c = 0, so the joint's
     zero-crossing events still happen): input `which` = 'Gu' (velocity command
@@ -81,6 +81,12 @@ def sweep_point(axis_or_plant, f_hz, which="Gu", amplitude=0.1, cycles=4, settle
         amplitude = min(amplitude, max_swing_rad * w)
     v = dict(plant.values)
     pa0, pb0, _, _ = static_pressures(v)
+    B = plant.B_d if which == "Gd" else plant.B_u
+    Z1 = np.linalg.solve(1j * w * np.eye(plant.A.shape[0]) - plant.A, B[:, 0])   # per unit input
+    ip = [plant.state_names.index(n) for n in ("cylinder.p_a", "cylinder.p_b")]
+    dp1 = float(np.max(np.abs(Z1[ip])))
+    if max_dp_frac and dp1 > 0:
+        amplitude = min(amplitude, max_dp_frac * min(pa0, pb0) / dp1)
     kp, km = math.sqrt(max(pb0 - v["valve.p_e"], 0.0)), math.sqrt(max(pa0 - v["valve.p_e"], 0.0))
     bias = 0.0
     if which == "Gu":   # the spool's amplitude, A |x3/x_d (jw)|, sets the mean flow
@@ -94,9 +100,7 @@ def sweep_point(axis_or_plant, f_hz, which="Gu", amplitude=0.1, cycles=4, settle
     p = s.param_vector(v)
     x_op = plant_operating_point(s, v)
     if start == "linear":
-        B = plant.B_d if which == "Gd" else plant.B_u
-        Z = np.linalg.solve(1j * w * np.eye(plant.A.shape[0]) - plant.A, B[:, 0] * amplitude)
-        x0 = x_op + Z.imag          # input sin: x = Im(Z e^{jwt}); x = z at t = 0 (omega_h = 0)
+        x0 = x_op + (Z1 * amplitude).imag          # input sin: x = Im(Z e^{jwt}); x = z at t = 0 (omega_h = 0)
     elif start == "rest":
         x0 = x_op
     else:
