@@ -15,7 +15,8 @@ from barrel_ocp.config.model_file import load_model, write_toml
 from barrel_ocp.config.gains import read_gains
 from barrel_ocp.jobs.simulate import simulate
 from barrel_ocp.systems.elevation_axis import ElevationAxis, friction_impulse
-from barrel_ocp.jobs.tune import (KKT_TOL, Damping, Evaluator, Tuner, kkt, ks_max, load_objective,
+from barrel_ocp.jobs.tune import (KKT_TOL, Damping, Evaluator, Tuner, kkt, ks_max, lagrangian_hessian,
+                                  load_objective, preconditioner,
                                   optimise, tune)
 
 
@@ -335,3 +336,45 @@ def test_bad_options_exit_2(tmp_path, capsys, args, needle):
     rc = main(["tune", *args, "--out", str(tmp_path / "o"), "--json"])
     err = capsys.readouterr()
     assert rc == 2 and err.out == "" and needle in err.err
+
+
+class _TiltedQuadratic:
+    """min 1/2 (z - c)' A (z - c) subject to b - a' z >= 0 with A of condition 1e3: with
+    c infeasible the minimum is z* = c - lam A^-1 a, lam = (a' c - b) / (a' A^-1 a)."""
+
+    def __init__(self, n=6, seed=3):
+        rng = np.random.default_rng(seed)
+        Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+        self.A = Q @ np.diag(np.logspace(0, 3, n)) @ Q.T
+        self.c = np.full(n, 0.5) + 0.05 * rng.normal(size=n)
+        self.a = np.ones(n) / math.sqrt(n)
+        self.b = self.a @ self.c - 0.02
+        Ai_a = np.linalg.solve(self.A, self.a)
+        self.lam = (self.a @ self.c - self.b) / (self.a @ Ai_a)
+        self.zstar = self.c - self.lam * Ai_a
+
+    def evaluate(self, z, grad=True):
+        d = np.asarray(z, float) - self.c
+        return {"f": 0.5 * d @ self.A @ d, "df": self.A @ d,
+                "c": np.array([self.b - self.a @ z]), "dc": -self.a[None, :]}
+
+
+def test_lagrangian_hessian_and_its_metric_on_a_quadratic():
+    p = _TiltedQuadratic()
+    z = np.full(len(p.c), 0.999)          # near the upper bound: backward differences there
+    H = lagrangian_hessian(p, z, np.array([0.7]))
+    assert_allclose = np.testing.assert_allclose
+    assert_allclose(H, p.A, rtol=1e-6, atol=1e-6 * np.abs(p.A).max())
+    T = preconditioner(H)
+    assert_allclose(T.T @ H @ T, np.eye(len(z)), atol=1e-9)     # positive definite: |H| = H
+    # an indefinite H: its negative curvature counts by its size, tiny curvature by the floor
+    T = preconditioner(np.diag([-4.0, 1e-9, 1e3]))
+    assert_allclose(np.abs(np.diag(T)), [0.5, 1.0, 1 / math.sqrt(1e3)])
+
+
+def test_rounds_reach_the_constrained_minimum_of_a_badly_scaled_quadratic():
+    p = _TiltedQuadratic()
+    z, hist, rule, msg, k = optimise(p, np.full(len(p.c), 0.3), max_iter=200, kkt_stop=False,
+                                      ftol=1e-14)
+    assert np.linalg.norm(z - p.zstar) < 1e-5
+    assert k["multipliers"][0] == pytest.approx(p.lam, rel=1e-4)

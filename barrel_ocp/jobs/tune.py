@@ -592,6 +592,10 @@ class Tuner:
                           "the sequences never matched)"}
 
 
+#: SLSQP's iterations per round, and the step in z of the Hessian's differences (`optimise`).
+ROUND_ITER, HESSIAN_STEP = 20, 1e-3
+
+
 class _Stop(Exception):
     """Raised when the first-order optimality test passes at a new iterate."""
 
@@ -627,7 +631,7 @@ def preconditioner(H, floor=1e-3):
 
 
 def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True, step0=0.05,
-             refresh=20, fd_step=1e-3):
+             refresh=None, fd_step=None):
     """Minimise problem's objective over z in [0, 1]^n subject to its constraints c >= 0
     by scipy's SLSQP. `problem.evaluate(z, grad)` -> {'f', 'c'} and with grad also
     {'df', 'dc'}; values come from value-only evaluations (SLSQP's line search),
@@ -657,6 +661,7 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
     message says why, e.g. a line search with no descent) in a round that did not move.
     Returns (z, history, rule, message, kkt at z)."""
     progress = progress or (lambda m: None)
+    refresh, fd_step = refresh or ROUND_ITER, fd_step or HESSIAN_STEP
     z0 = np.clip(np.asarray(z0, float), 0.0, 1.0)
     n = len(z0)
     ev0 = problem.evaluate(z0, True)
@@ -826,8 +831,10 @@ def _problem_record(model, obj, g0, max_iter, ftol, workers) -> dict:
     path = load_model(model).path
     return {"model": str(path), "model_sha256": hashlib.sha256(open(path, "rb").read()).hexdigest(),
             "objective": dataclasses.asdict(obj), "start_gains": dict(g0),
-            "optimiser": {"method": "scipy.optimize.minimize SLSQP", "max_iter": max_iter,
-                          "ftol": ftol, "kkt_tol": KKT_TOL, "active_tol": ACTIVE_TOL},
+            "optimiser": {"method": "scipy.optimize.minimize SLSQP in rounds, each restarted with "
+                                    "the Lagrangian's Hessian by differences as its metric", "max_iter": max_iter,
+                          "ftol": ftol, "kkt_tol": KKT_TOL, "active_tol": ACTIVE_TOL,
+                          "round_iter": ROUND_ITER, "hessian_step": HESSIAN_STEP},
             "workers": workers,
             "software": {"python": platform.python_version(), "numpy": np.__version__,
                          "scipy": scipy.__version__, "casadi": ca.__version__,
