@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import array
 import collections
+import sys
 import time as _time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,12 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ChatteringError, InputError, NumericalError
+
+
+class RK4Refused(NumericalError):
+    """An RK4 run that cannot meet its tolerances: the local-error estimate above them,
+    a step above the stability limit at a mode entry, or a non-finite state."""
+from . import fixed_step
 from .assembly import System
 from .fragment import time as tsym
 
@@ -139,12 +146,18 @@ class _ModeFns:
         self.ng = g.shape[0]
         gdot = ca.jtimes(g, xa, f) + ca.jacobian(g, t) if self.ng else ca.SX(0, 1)
         self.g = ca.Function("g", args, [g, gdot], argn, ["g", "gdot"])
-        self.gjac = ca.Function("gjac", args, [g, ca.jacobian(g, xa), ca.jacobian(g, t),
-                                               ca.jacobian(g, p)], argn, ["g", "gx", "gt", "gp"])
+        D = ca.densify          # dense outputs: every call goes through a FunctionBuffer
+        self.gjac = ca.Function("gjac", args, [g, D(ca.jacobian(g, xa)), D(ca.jacobian(g, t)),
+                                               D(ca.jacobian(g, p))], argn, ["g", "gx", "gt", "gp"])
+        # What a state error of one nominal value per state does to each guard (the
+        # guards' noise levels, `_Run.gtol`).
+        self.noise = ca.Function("noise", args, [ca.mtimes(ca.fabs(D(ca.jacobian(g, xa))),
+                                                           ca.DM(hi.nominal))], argn, ["n"])
         self.resets = []
         for r in mm.resets:
             xp = ca.vertcat(r(t, x, p, u), hi.qsym)
-            self.resets.append(ca.Function("R", args, [xp, ca.jacobian(xp, xa), ca.jacobian(xp, p)],
+            self.resets.append(ca.Function("R", args, [xp, D(ca.jacobian(xp, xa)),
+                                                       D(ca.jacobian(xp, p))],
                                            argn, ["xp", "Rx", "Rp"]))
         # Scaled ODEs for CVODES: x = nominal * xs.
         n = ca.DM(hi.nominal)
@@ -157,7 +170,14 @@ class _ModeFns:
         self._psym, self._extra = p, {"chunk": [t0], "part": [t0, h]}
         self.opts = dict(hi.solver_opts)
         self._chunks, self._sens, self._gmaps = {}, {}, {}
-        self.part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
+        self._part = None
+
+    @property
+    def part(self):
+        """The CVODES integrator over one stretch [t0, t0 + h] (x0, p = [p; t0; h], u)."""
+        if self._part is None:
+            self._part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
+        return self._part
 
     def chunk(self, M, dt):
         key = (M, dt)
@@ -172,7 +192,7 @@ class _ModeFns:
 
     def gmap(self, n):
         if n not in self._gmaps:
-            self._gmaps[n] = self.g.map(n)
+            self._gmaps[n] = self.g.map("gmap", "serial", n, [2], [])   # p not repeated
         return self._gmaps[n]
 
     def sens(self, which, ns, M=1, dt=1.0):
@@ -214,6 +234,68 @@ class _ModeFns:
             self._sens[key] = ca.Function(f"{which}_sens", [x0, pp, u], [xf],
                                           ["x0", "p", "u"], ["xf"])
         return self._sens[key]
+
+
+class _RK4Fns(_ModeFns):
+    """A mode's functions for the fixed-step path (`fixed_step`): chunks and parts of
+    `nsub` RK4 steps per output interval with the CVODES ones' interfaces, the part with
+    2 nsub steps for the error estimate, the Jacobian for the stability check, and the
+    event loop's functions; compiled into one library when a C compiler is there."""
+
+    def __init__(self, hi: "HybridIntegrator", mode: tuple, nsub: int):
+        super().__init__(hi, mode)
+        s = hi.system
+        self.nsub, self.npar = nsub, s.p.numel()
+        n = ca.DM(hi.nominal)
+        xs = ca.SX.sym("xs", hi.nx + hi.nq)
+        ode = lambda t, z: self.f(t, n * z, s.p, s.u) / n
+        t, xa = tsym, ca.vertcat(s.x, hi.qsym)
+        jac = ca.densify(ca.jacobian(self.f(t, xa, s.p, s.u), xa))
+
+        def named(F, name):         # unique names in one library; cse for the interpreter
+            sx = F.sx_in()
+            return ca.Function(name, sx, F.call(sx), F.name_in(), F.name_out(), {"cse": True})
+
+        funcs = [fixed_step.rk4_part(ode, xs, s.p, s.u, nsub, "bo_part"),
+                 fixed_step.rk4_part(ode, xs, s.p, s.u, 2 * nsub, "bo_fine"),
+                 ca.Function("bo_jac", [t, xa, s.p, s.u], [jac], ["t", "x", "p", "u"], ["J"]),
+                 named(self.f, "bo_f"), named(self.g, "bo_g"), named(self.gjac, "bo_gjac"),
+                 named(self.noise, "bo_noise")]
+        funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.resets)]
+        if hi.compiled:
+            name = s.mode_names(mode).replace("+", "p").replace("-", "m")
+            tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split(),
+                            f"n{nsub}"])
+            funcs = fixed_step.compile_functions(funcs, tag, hi.build_stats) or funcs
+        (self._rk_part, self.fine, self.jac, self.f, self.g, self.gjac,
+         self.noise), self.resets = funcs[:7], funcs[7:]
+        self._fines = {}
+
+    @property
+    def part(self):
+        return self._rk_part
+
+    def chunk(self, M, dt):
+        key = (M, dt)
+        if key not in self._chunks:
+            self._chunks[key] = fixed_step.rk4_chunk(self._rk_part, M, dt, self.npar)
+        return self._chunks[key]
+
+    def fine_map(self, m):
+        """(x0 (nx, m), p = [p; h], t0 (1, m), u (nu, m)) -> xf (nx, m): the 2 nsub-step
+        part from m points over h each."""
+        if m not in self._fines:
+            x0 = ca.MX.sym("x0", self.fine.size1_in(0), m)
+            pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
+            u = ca.MX.sym("u", self.fine.size1_in(2), m)
+            P = ca.vertcat(ca.repmat(pp[: self.npar], 1, m), t0, ca.repmat(pp[self.npar], 1, m))
+            self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u],
+                                         [self.fine.map(m)(x0, P, u)],
+                                         ["x0", "p", "t0", "u"], ["xf"])
+        return self._fines[m]
+
+    def sens(self, *a, **k):
+        raise InputError("sensitivities need integrator='cvodes'")
 
 
 class _Buffered:
@@ -274,14 +356,41 @@ class HybridIntegrator:
     event_tol : bracket width at which event location stops [s].
     max_chain, chatter_count, chatter_window : chattering detection (see module doc).
     max_events : a run stops with NumericalError beyond this many events.
+    integrator : 'cvodes' (the default) or 'rk4': fixed-step RK4 chunks (`fixed_step`)
+        in the same event loop. Runs with sensitivities always use CVODES.
+    rk4_step : the largest RK4 step [s] (default: 0.5 ms, at most half the stability
+        limit at the start); each output interval takes ceil(dt / rk4_step) equal steps.
+    rk4_rtol, rk4_atol : the RK4 path's tolerances on its local error per output
+        interval (estimated on every 10th interval of a chunk by a comparison with twice
+        the steps; CVODES's weighted RMS norm on the nominal-scaled states). Stretches
+        above them (fast transients: the start, right after some events) are integrated
+        by CVODES, the rest by RK4. (CVODES's rtol/atol bound its error per internal step,
+        a few per output interval; at rtol 1e-6 the RK4 path at its tolerances had the
+        smaller global error on the elevation axis.)
+    compiled : compile the RK4 path's functions with the C compiler (if there is one).
+    fallback : False: an RK4 run stops with a NumericalError (RK4Refused) where its
+        error estimate exceeds its tolerances, or where its step is above the stability
+        limit at a mode entry; True: CVODES takes over there (those intervals; for a
+        stability or non-finite failure, the whole run).
     """
 
     def __init__(self, system: System, dt: float, *, quadratures: dict | None = None,
                  rtol=1e-7, atol=1e-9, chunk=200, event_tol=1e-10, max_chain=8,
                  chatter_count=40, chatter_window=1e-3, max_events=200000,
-                 max_num_steps=200000, solver_opts: dict | None = None):
+                 max_num_steps=200000, solver_opts: dict | None = None,
+                 integrator="cvodes", rk4_step=None, rk4_rtol=1e-4, rk4_atol=1e-6,
+                 compiled=True, fallback=True):
         if not dt > 0:
             raise InputError(f"dt = {dt!r} s must be positive")
+        self.integrator = self._kind(integrator)
+        if rk4_step is not None and not (float(rk4_step) > 0 and np.isfinite(rk4_step)):
+            raise InputError(f"rk4_step = {rk4_step!r} s must be positive and finite")
+        self.rk4_step = None if rk4_step is None else float(rk4_step)
+        self.compiled, self.fallback = bool(compiled), bool(fallback)
+        self.rk4_rtol, self.rk4_atol = float(rk4_rtol), float(rk4_atol)
+        self.err_stride = 10        # every 10th interval of a chunk gets an error estimate
+        self.build_stats: dict = {}
+        self.build_s = 0.0          # seconds spent building mode functions, in all
         self.system, self.dt, self.chunk = system, float(dt), int(chunk)
         quads = {k: (v if isinstance(v, tuple) else (v, 1.0)) for k, v in (quadratures or {}).items()}
         if not system.state_names and not quads:
@@ -311,20 +420,47 @@ class HybridIntegrator:
             self._buffered[key] = (F, _Buffered(F))
         return self._buffered[key][1](**kw)
 
-    def fns(self, mode) -> _ModeFns:
-        mode = tuple(mode)
-        if mode not in self._fns:
-            self._fns[mode] = _ModeFns(self, mode)
-        return self._fns[mode]
+    @staticmethod
+    def _kind(integrator):
+        if integrator not in ("cvodes", "rk4"):
+            raise InputError(f"integrator = {integrator!r}; allowed: cvodes, rk4")
+        return integrator
+
+    def fns(self, mode, nsub=None) -> _ModeFns:
+        """A mode's functions: CVODES (nsub None) or RK4 with nsub steps per interval."""
+        key = (tuple(mode), nsub)
+        if key not in self._fns:
+            t0 = _time.perf_counter()
+            self._fns[key] = _ModeFns(self, key[0]) if nsub is None else \
+                _RK4Fns(self, key[0], nsub)
+            self.build_s += _time.perf_counter() - t0
+        return self._fns[key]
+
+    def default_nsub(self, h_limit=float("inf")) -> int:
+        """RK4 steps per output interval: rk4_step, or 0.5 ms and at most half the
+        stability limit `h_limit` [s]."""
+        h = self.rk4_step or min(fixed_step.DEFAULT_STEP_S,
+                                 fixed_step.STABILITY_MARGIN * h_limit)
+        return max(1, int(np.ceil(self.dt / h * (1 - 1e-12))))
 
     def compile(self, modes=None):
-        """Build the functions of the given (default: all) modes now, not on first use."""
+        """Build the functions of the given (default: all) modes now, not on first use
+        (for integrator='rk4' those of the default step)."""
         for m in modes or self.system.all_modes():
-            self.fns(m)
+            self.fns(m, self.default_nsub() if self.integrator == "rk4" else None)
+
+    def stability_limit(self, mode, t, x, p, u, nsub=None) -> float:
+        """The largest stable RK4 step [s] at (t, x) in `mode`, from the eigenvalues of
+        the Jacobian of the right-hand side (`fixed_step.stability_limit`); `nsub`: whose
+        RK4 functions evaluate it (default: those of the default step)."""
+        fn = self.fns(mode, nsub or self.default_nsub())
+        J = self.call(fn.jac, t=t, x=x, p=p, u=u)["J"]
+        return fixed_step.stability_limit(np.linalg.eigvals(J))
 
     # ------------------------------------------------------------------------------------
     def run(self, duration: float, *, x0=None, params=None, u=None, t0=0.0, mode=None,
-            sens=None, x0_sens=None, sens_scale=None, progress=None) -> SimResult:
+            sens=None, x0_sens=None, sens_scale=None, progress=None,
+            integrator=None) -> SimResult:
         """Simulate `duration` seconds on the grid t0 + k dt (and t0 + duration, when the
         duration is not a multiple of dt: the last interval is then shorter).
 
@@ -340,6 +476,8 @@ class HybridIntegrator:
                scaling (default: |value|, else the parameter's declared scale, else the
                width of its finite bounds); it changes the error test, not the result.
         progress : callable(t) called after each chunk (for progress reports).
+        integrator : 'cvodes' | 'rk4' for this run (default: the integrator's own; a run
+               with sensitivities uses CVODES unless 'rk4' is asked for, which it refuses).
         """
         s = self.system
         tg = self._grid(duration, t0)
@@ -373,9 +511,32 @@ class HybridIntegrator:
                 raise InputError(f"sensitivity w.r.t. unknown parameter {name!r}")
         if x0_sens is not None:
             S[: self.nx] = x0_sens
-        run = _Run(self, tg, p, u, Ep, ns, cs)
+        mode = self._mode(mode)
+        kind = self._kind(integrator) if integrator is not None else \
+            ("cvodes" if ns else self.integrator)
+        if ns and kind == "rk4":
+            raise InputError("sensitivities need integrator='cvodes' (the rk4 path has none)")
+        nsub = None
+        if kind == "rk4":
+            h_lim = self.stability_limit(mode, tg[0], x, p, u[0])
+            nsub = self.default_nsub(h_lim)
+            if self.dt / nsub > h_lim:
+                raise InputError(f"rk4_step = {self.dt / nsub:.4g} s is above RK4's stability "
+                                 f"limit {h_lim:.4g} s at the start (mode "
+                                 f"{s.mode_names(mode)}); give a smaller rk4_step or use "
+                                 "integrator='cvodes'")
+        run = _Run(self, tg, p, u, Ep, ns, cs, nsub)
         run.progress = progress
-        return run.go(x, S if ns else None, self._mode(mode), sens)
+        try:
+            return run.go(x, S if ns else None, mode, sens)
+        except RK4Refused as e:
+            if not self.fallback:
+                raise
+            sys.stderr.write(f"barrel-ocp: {e}; running it with CVODES instead\n")
+            res = self.run(duration, x0=x[: self.nx], params=p, u=u, t0=t0, mode=mode,
+                           progress=progress, integrator="cvodes")
+            res.stats["fallback"] = str(e)
+            return res
 
     def _grid(self, duration, t0) -> np.ndarray:
         """t0 + k dt up to t0 + duration; a last, shorter interval if duration is not a
@@ -479,14 +640,26 @@ class HybridIntegrator:
 class _Run:
     """State of one simulation run (kept out of the integrator so it is reusable)."""
 
-    def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns, cs):
+    def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns, cs, nsub=None):
         self.hi, self.tg, self.p, self.u, self.Ep, self.ns = hi, tg, p, u, Ep, ns
+        self.nsub = nsub    # RK4 steps per output interval, None for CVODES
         self.cs = cs        # column scales of the sensitivities (`_aug_x0`)
         self.n = hi.nominal
         self.events: list[Event] = []
         self.changes = collections.deque()
-        self.stats = {"chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
+        self.stats = {"integrator": "cvodes" if nsub is None else "rk4",
+                      "chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
+        if nsub is not None:
+            self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_stability_limit_s": np.inf,
+                               "rk4_local_error": 0.0, "rk4_error_samples": 0,
+                               "rk4_cvodes_chunks": 0, "rk4_cvodes_intervals": 0})
         self.progress = None
+
+    def fns(self, mode) -> _ModeFns:
+        return self.hi.fns(mode, self.nsub)
+
+    def _args(self, t, x, ua):
+        return {"t": t, "x": x, "p": self.p, "u": ua}
 
     # ---- integration primitives ----------------------------------------------------------
     def _call(self, F, what, t, **kw):
@@ -505,6 +678,9 @@ class _Run:
         xs = xa / self.n
         if Sa is None:
             r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
+            if self.nsub is not None and not np.all(np.isfinite(r["xf"])):
+                raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
+                                 f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
             return r["xf"].ravel() * self.n
         F = fn.sens("part", self.ns)
         r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
@@ -531,8 +707,8 @@ class _Run:
     def guards(self, fn, t, x, ua):
         if fn.ng == 0:
             return np.zeros(0), np.zeros(0)
-        g, gd = fn.g(t, x, self.p, ua)
-        return np.array(g).ravel(), np.array(gd).ravel()
+        r = self.hi.call(fn.g, **self._args(t, x, ua))
+        return r["g"].ravel(), r["gdot"].ravel()
 
     # ---- events --------------------------------------------------------------------------
     def gtol(self, fn, t, x, ua, gd):
@@ -542,9 +718,8 @@ class _Run:
         does not clamp the state leaves the guard that far on the wrong side)."""
         if fn.ng == 0:
             return np.zeros(0)
-        gx = np.array(fn.gjac(t, x, self.p, ua)[1])
-        return (self.hi.solver_opts["abstol"] * (np.abs(gx) @ self.n)
-                + 4 * self.hi.event_tol * np.abs(gd))
+        noise = self.hi.call(fn.noise, **self._args(t, x, ua))["n"].ravel()
+        return self.hi.solver_opts["abstol"] * noise + 4 * self.hi.event_tol * np.abs(gd)
 
     def _fires_at_entry(self, g, gd, tol):
         """(guard index, 'violated' | 'grazing') of the first guard that fires on entry:
@@ -568,7 +743,7 @@ class _Run:
         consistent choice and the run stops with a ChatteringError."""
         chain, visited, j, kind = 0, [self.mode], first_guard, "crossing"
         while True:
-            fn = self.hi.fns(self.mode)
+            fn = self.fns(self.mode)
             if j is None:
                 g, gd = self.guards(fn, t, x, ua)
                 j, kind = self._fires_at_entry(g, gd, self.gtol(fn, t, x, ua, gd))
@@ -592,10 +767,10 @@ class _Run:
                 raise ChatteringError(
                     f"chattering: more than {self.hi.max_chain} mode changes at the same instant "
                     f"t = {t:.9f} s; the mode logic has no consistent mode here")
-            xp, Rx, Rp = fn.resets[j](t, x, self.p, ua)
-            xp = np.array(xp).ravel()
+            r = self.hi.call(fn.resets[j], **self._args(t, x, ua))
+            xp = r["xp"].ravel()
             if W is not None:
-                W = np.array(Rx) @ W + np.array(Rp) @ self.Ep
+                W = r["Rx"] @ W + r["Rp"] @ self.Ep
             before = self.hi.system.mode_names(self.mode)
             self.mode = target
             visited.append(target)
@@ -738,7 +913,7 @@ class _Run:
                 X[k], mode_idx[k] = x, mode_index()
                 if S is not None:
                     SS[k] = S
-            fn = hi.fns(self.mode)
+            fn = self.fns(self.mode)
             r = None
             if on_grid and fallback_until <= k < n_uni:
                 n_av = min(M, n_uni - k)
@@ -752,6 +927,8 @@ class _Run:
                         r = self._call(fn.chunk(M, hi.dt), "in a chunk", t_cur, x0=x / self.n,
                                        p=pp, u=useg.T)
                         Xc = (r["xf"] * self.n[:, None]).T[:n_av]
+                        if self.nsub is not None and not np.all(np.isfinite(Xc)):
+                            raise NumericalError("rk4: non-finite state in a chunk")
                     else:
                         r = self._call(fn.sens("chunk", ns, M, hi.dt), "in a chunk", t_cur,
                                        x0=self._aug_x0(x / self.n, S),
@@ -768,6 +945,17 @@ class _Run:
                 if hit is not None and hit[0] > n_av:
                     hit = None
                 n_acc = n_av if hit is None else hit[0]
+                redo = self._estimate(fn, k, x, Xc, n_acc) if self.nsub is not None else 0
+                if redo:
+                    # RK4 above its tolerances here (a fast transient): these intervals
+                    # by CVODES, then RK4 again.
+                    Xc = self._cvodes_chunk(k, x, redo, M, t_cur)[:n_av]
+                    n_av = len(Xc)
+                    hit = self._scan(fn, k, x, Xc)
+                    if hit is not None and hit[0] > n_av:
+                        hit = None
+                    n_acc = n_av if hit is None else hit[0]
+                    self.stats["rk4_cvodes_intervals"] += n_acc
                 if n_acc:
                     if S is not None:
                         SS[k + 1: k + 1 + n_acc] = Sc[:n_acc]
@@ -821,15 +1009,17 @@ class _Run:
         saltation update of the sensitivities."""
         if Sm is None:
             xp, _W = self.enter(te, xm, None, None, ua, j)
+            if self.nsub is not None:
+                self._check_step(te, xp, ua)
             return xp, None
         if j is None:
             W = Sm.copy()
             dtau = np.zeros((1, self.ns))
             f_minus = None
         else:
-            g, gx, gt, gp = fn.gjac(te, xm, self.p, ua)
-            gx, gt, gp = np.array(gx)[j], float(np.array(gt)[j, 0]), np.array(gp)[j]
-            f_minus = np.array(fn.f(te, xm, self.p, ua)).ravel()
+            r = self.hi.call(fn.gjac, **self._args(te, xm, ua))
+            gx, gt, gp = r["gx"][j], float(r["gt"][j, 0]), r["gp"][j]
+            f_minus = self.hi.call(fn.f, **self._args(te, xm, ua))["f"].ravel()
             den = gx @ f_minus + gt
             if abs(den) < 1e-300:
                 raise NumericalError(f"event at t = {te:.9f} s: the guard touches zero without "
@@ -837,8 +1027,62 @@ class _Run:
             dtau = (-(gx @ Sm + gp @ self.Ep) / den).reshape(1, -1)
             W = Sm + np.outer(f_minus, dtau)
         xp, W = self.enter(te, xm, W, dtau, ua, j)
-        f_plus = np.array(self.hi.fns(self.mode).f(te, xp, self.p, ua)).ravel()
+        f_plus = self.hi.call(self.fns(self.mode).f, **self._args(te, xp, ua))["f"].ravel()
         return xp, W - np.outer(f_plus, dtau)
+
+    def _check_step(self, t, x, ua):
+        """RK4 at a mode entry: the step must be within the stability limit there."""
+        lim = self.hi.stability_limit(self.mode, t, x, self.p, ua, self.nsub)
+        self.stats["rk4_stability_limit_s"] = min(self.stats["rk4_stability_limit_s"], lim)
+        if self.hi.dt / self.nsub > lim:
+            raise RK4Refused(f"rk4: the step {self.hi.dt / self.nsub:.4g} s is above the "
+                             f"stability limit {lim:.4g} s on entering mode "
+                             f"{self.hi.system.mode_names(self.mode)} at t = {t:.6f} s")
+
+    def _estimate(self, fn, k, x, Xc, n):
+        """Local error of every `err_stride`-th of the first n intervals of an RK4 chunk
+        from grid point k (start x, results Xc): each integrated again with twice the
+        steps; the difference times 16/15 is the error of the result (`fixed_step`), in
+        CVODES's weighted RMS norm with the RK4 tolerances (weights rk4_rtol |x| +
+        rk4_atol on the nominal-scaled states: 1 = at the tolerance). Returns 0, or how
+        many intervals to integrate with CVODES instead (through the last sample above
+        the tolerance)."""
+        if not n:
+            return 0
+        i = np.arange(0, n, self.hi.err_stride)
+        XX = np.vstack([x[None, :], Xc]) / self.n
+        r = self.hi.call(fn.fine_map(len(i)), x0=XX[i].T, p=np.concatenate([self.p, [self.hi.dt]]),
+                         t0=self.tg[k + i][None, :], u=self.u[k + i].T)
+        fine = r["xf"].T
+        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
+        err = np.sqrt(np.mean(((XX[i + 1] - fine) * (16 / 15) / w) ** 2, axis=1))
+        err[~np.isfinite(err)] = np.inf
+        bad = np.nonzero(err > 1)[0]
+        self.stats["rk4_error_samples"] += len(i)
+        ok = np.delete(err, bad)
+        if len(ok):
+            self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(ok.max()))
+        if not len(bad):
+            return 0
+        j = int(bad[-1])
+        if not self.hi.fallback:
+            raise RK4Refused(f"rk4: local error {err[j]:.3g} x the tolerances (rtol "
+                             f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
+                             f"{self.tg[k + i[j]]:.6f} s with the step "
+                             f"{self.hi.dt / self.nsub:.4g} s")
+        return int(min(n, i[j] + self.hi.err_stride))
+
+    def _cvodes_chunk(self, k, x, m, M, t_cur):
+        """CVODES over at least m (a power of two, at most M) intervals from grid point k."""
+        Mc = int(min(M, 2 ** int(np.ceil(np.log2(max(m, 8))))))
+        fn = self.hi.fns(self.mode)
+        useg = self.u[k: k + Mc]
+        if len(useg) < Mc:
+            useg = np.vstack([useg, np.repeat(self.u[-1:], Mc - len(useg), axis=0)])
+        self.stats["rk4_cvodes_chunks"] += 1
+        r = self._call(fn.chunk(Mc, self.hi.dt), "in a chunk", t_cur, x0=x / self.n,
+                       p=np.concatenate([self.p, [t_cur]]), u=useg.T)
+        return (r["xf"] * self.n[:, None]).T
 
     def _candidates(self, ga, gda, gb, gdb, h, tol):
         """Guards that may cross in an interval: a sign change from >= 0 (within the
@@ -870,11 +1114,11 @@ class _Run:
         T = self.tg[k: k + n + 1]
         XX = np.vstack([x[None, :], Xc])
         U = self.u[k: k + n + 1]
-        G = fn.gmap(n + 1)
-        g, gd = (np.array(v) for v in G(T[None, :], XX.T, self.p, U.T))
+        G = lambda uu: (lambda r: (r["g"], r["gdot"]))(
+            self.hi.call(fn.gmap(n + 1), t=T[None, :], x=XX.T, p=self.p, u=uu))
+        g, gd = G(U.T)
         if U.shape[1]:       # guards at interval ends with the interval's own input
-            ge, gde = (np.array(v) for v in G(T[None, :], XX.T, self.p,
-                                              np.vstack([U[:1], U[:-1]]).T))
+            ge, gde = G(np.vstack([U[:1], U[:-1]]).T)
         else:
             ge, gde = g, gd
         tol = self.gtol(fn, T[0], x, U[0], gd[:, 0])

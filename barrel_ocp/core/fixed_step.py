@@ -1,0 +1,167 @@
+"""The fixed-step path of the hybrid integrator: classical Runge-Kutta (RK4) chunks with
+the CVODES chunks' interface, its stability limit, its local-error estimate, and the
+compilation of a mode's functions with the system's C compiler (cached on disk).
+
+RK4 on x' = f(t, x) with step h:
+
+    k1 = f(t, x), k2 = f(t + h/2, x + h/2 k1), k3 = f(t + h/2, x + h/2 k2),
+    k4 = f(t + h, x + h k3),  x+ = x + h/6 (k1 + 2 k2 + 2 k3 + k4)
+
+has the local error O(h^5) and the global error O(h^4). On x' = lambda x one step
+multiplies x by R(h lambda), R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24: the step is stable
+while |R(h lambda)| <= 1 for every eigenvalue lambda of the Jacobian (h |lambda| < 2.785
+on the negative real axis, < 2.828 on the imaginary axis). Eigenvalues with Re >= 0 are
+the model's own growth (an unstable equilibrium), not a limit of the method.
+
+Local error: one output interval integrated with n steps and again with 2n steps; the
+difference times 16/15 estimates the n-step result's error (Richardson: the error of a
+fourth-order method falls 16-fold when the step halves).
+
+Compilation: CasADi's CodeGenerator writes the functions as C; the C compiler (`$CC`,
+else gcc, else cc) builds a shared library in the cache directory
+($XDG_CACHE_HOME/barrel-ocp, else ~/.cache/barrel-ocp; $BARREL_OCP_CACHE overrides), named
+by a hash of the source, the compiler and its flags, so a second run of the same model
+loads the library without compiling. Without a compiler the functions run interpreted
+(one line on stderr says so).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+#: Compiler flags: -O1 runs these straight-line functions as fast as -O2/-O3 (measured on
+#: the elevation axis's RK4 interval) and compiles faster.
+CFLAGS = ("-O1", "-fPIC", "-shared")
+#: The default largest RK4 step [s] (the thesis's fixed step).
+DEFAULT_STEP_S = 5e-4
+#: The default step is at most this fraction of the stability limit at the start.
+STABILITY_MARGIN = 0.5
+
+_said: set = set()
+
+
+def _say_once(msg: str):
+    if msg not in _said:
+        _said.add(msg)
+        sys.stderr.write(msg + "\n")
+
+
+# ---- RK4 ---------------------------------------------------------------------------------
+def rk4_part(ode, xs, p_extra, u, n: int, name="bo_part") -> ca.Function:
+    """Function (x0, p = [p; t0; h], u) -> xf: n RK4 steps of h/n from t0 on
+    xs' = ode(t, xs) (the CVODES 'part' integrator's interface). `ode(t, xs)`: SX in the
+    symbols xs, p (its first entries of p), u; `p_extra` the SX parameter vector."""
+    t0, h = ca.SX.sym("t0"), ca.SX.sym("h")
+    x, hh = xs, h / n
+    for i in range(n):
+        t = t0 + i * hh
+        k1 = ode(t, x)
+        k2 = ode(t + hh / 2, x + hh / 2 * k1)
+        k3 = ode(t + hh / 2, x + hh / 2 * k2)
+        k4 = ode(t + hh, x + hh * k3)
+        x = x + hh / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [xs, ca.vertcat(p_extra, t0, h), u], [x], ["x0", "p", "u"],
+                       ["xf"], {"cse": True})
+
+
+def rk4_chunk(part: ca.Function, M: int, dt: float, npar: int) -> ca.Function:
+    """Function (x0, p = [p; t0], u (nu, M)) -> xf (nx, M): `part` over M output intervals
+    of dt (a CasADi mapaccum: the CVODES chunk integrator's interface)."""
+    x0 = ca.MX.sym("x0", part.size1_in(0))
+    pp = ca.MX.sym("p", npar + 1)
+    U = ca.MX.sym("u", part.size1_in(2), M)
+    P = ca.vertcat(ca.repmat(pp[:npar], 1, M), pp[npar] + ca.DM(dt * np.arange(M)).T,
+                   ca.DM.ones(1, M) * dt)
+    xf = part.mapaccum("acc", M)(x0, P, U)
+    return ca.Function("rk4_chunk", [x0, pp, U], [xf], ["x0", "p", "u"], ["xf"])
+
+
+def stability_factor(z) -> np.ndarray:
+    """|R(z)| of RK4 (the growth of one step on x' = lambda x, z = h lambda)."""
+    z = np.asarray(z, complex)
+    return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+
+
+_RAYS = np.linspace(0.0, 3.0, 3001)[1:]
+
+
+def stability_limit(eigenvalues) -> float:
+    """The largest step h [s] with |R(h lambda)| <= 1 for every eigenvalue with Re < 0
+    (on each eigenvalue's ray, from a scan of |z| in steps of 0.001); inf if none."""
+    lam = np.asarray(eigenvalues, complex).ravel()
+    lam = lam[(lam.real < 0) & (np.abs(lam) > 0)]
+    if not len(lam):
+        return float("inf")
+    d = lam / np.abs(lam)
+    bad = stability_factor(_RAYS[:, None] * d[None, :]) > 1 + 1e-12
+    first = np.where(bad.any(axis=0), bad.argmax(axis=0), len(_RAYS) - 1)
+    r = _RAYS[np.maximum(first - 1, 0)]
+    return float(np.min(r / np.abs(lam)))
+
+
+# ---- compilation -----------------------------------------------------------------------------
+def cache_dir() -> Path:
+    env = os.environ.get("BARREL_OCP_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "barrel-ocp"
+
+
+def find_compiler() -> str | None:
+    """The C compiler: $CC if set (None if it does not exist), else gcc, else cc."""
+    cc = os.environ.get("CC")
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
+    """The Functions `funcs` (SX, dense) compiled into one shared library and loaded with
+    casadi.external (same names, inputs and outputs), or None without a compiler (or when
+    compiling fails; one line on stderr). `stats` accumulates compile_s, libraries_compiled,
+    libraries_reused and the compiler."""
+    t0 = time.perf_counter()
+    cc = find_compiler()
+    stats["compiler"] = cc
+    if cc is None:
+        _say_once("barrel-ocp: no C compiler found (gcc, cc or $CC): the rk4 integrator runs "
+                  "interpreted (about 2-3x slower); install gcc to compile it")
+        return None
+    cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+    for F in funcs:
+        cg.add(F)
+    src = cg.dump()
+    key = hashlib.sha256("\0".join([src, cc, " ".join(CFLAGS), ca.__version__]).encode())
+    d = cache_dir()
+    so = d / f"{tag}_{key.hexdigest()[:24]}.so"
+    if so.exists():
+        stats["libraries_reused"] = stats.get("libraries_reused", 0) + 1
+    else:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                c, out = Path(tmp) / f"{tag}.c", Path(tmp) / "lib.so"
+                c.write_text(src)
+                r = subprocess.run([cc, *CFLAGS, str(c), "-o", str(out), "-lm"],
+                                   capture_output=True, text=True)
+                if r.returncode != 0:
+                    raise OSError((r.stderr.strip().splitlines() or ["failed"])[-1][:200])
+                os.replace(out, so)
+        except OSError as e:
+            _say_once(f"barrel-ocp: compiling with {cc} failed ({e}): the rk4 integrator runs "
+                      "interpreted")
+            return None
+        stats["libraries_compiled"] = stats.get("libraries_compiled", 0) + 1
+    out = [ca.external(F.name(), str(so)) for F in funcs]
+    stats["compile_s"] = stats.get("compile_s", 0.0) + time.perf_counter() - t0
+    return out
