@@ -32,6 +32,9 @@ def register(sub):
     s.add_argument("--settle", type=float, default=None, metavar="S",
                    help="metrics start after S seconds (default: the model file's "
                    "options.settle_s; shipped: 2)")
+    s.add_argument("--integrator", choices=("rk4", "cvodes"), default="rk4",
+                   help="rk4: fixed-step RK4, compiled with the C compiler if there is one "
+                   "(default); cvodes: variable-step BDF")
     s.add_argument("--model", default="elevation_axis", help="model file (default: shipped elevation_axis)")
     s.add_argument("--out", default="out/simulate", help="output directory (default out/simulate)")
     s.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
@@ -57,7 +60,7 @@ def run(args):
     res = simulate(args.speed, args.duration, model=args.model, road=args.road, hull=args.hull,
                    dff=args.dff, compare_dff=args.compare_dff, dither=not args.no_dither,
                    gains=args.gains, settle_s=args.settle, peak_hull_rate=args.peak_hull_rate,
-                   progress=progress)
+                   progress=progress, integrator=args.integrator)
     files.write_json(out / "summary.json", res.summary)
     cols = res.timeseries()
     files.write_csv(out / "timeseries.csv", cols)

@@ -91,21 +91,26 @@ def stability_factor(z) -> np.ndarray:
     return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
 
 
-_RAYS = np.linspace(0.0, 3.0, 3001)[1:]
+_RAYS = np.linspace(0.0, 3.0, 151)[1:]       # the region lies within |z| < 2.9
 
 
 def stability_limit(eigenvalues) -> float:
-    """The largest step h [s] with |R(h lambda)| <= 1 for every eigenvalue with Re < 0
-    (on each eigenvalue's ray, from a scan of |z| in steps of 0.001); inf if none."""
+    """The largest step h [s] with |R(h lambda)| <= 1 for every eigenvalue with Re < 0:
+    on each eigenvalue's ray the first |z| where |R| exceeds 1 (a scan in steps of 0.02,
+    then bisection to 1e-6); inf if there is none."""
     lam = np.asarray(eigenvalues, complex).ravel()
-    lam = lam[(lam.real < 0) & (np.abs(lam) > 0)]
+    lam = lam[(lam.real < 0) & (lam.imag >= 0)]        # one of each conjugate pair
     if not len(lam):
         return float("inf")
     d = lam / np.abs(lam)
     bad = stability_factor(_RAYS[:, None] * d[None, :]) > 1 + 1e-12
     first = np.where(bad.any(axis=0), bad.argmax(axis=0), len(_RAYS) - 1)
-    r = _RAYS[np.maximum(first - 1, 0)]
-    return float(np.min(r / np.abs(lam)))
+    lo, hi = np.where(first > 0, _RAYS[first - 1], 0.0), _RAYS[first]
+    for _ in range(15):
+        mid = 0.5 * (lo + hi)
+        out = stability_factor(mid * d) > 1 + 1e-12
+        lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
+    return float(np.min(lo / np.abs(lam)))
 
 
 # ---- compilation -----------------------------------------------------------------------------

@@ -133,7 +133,7 @@ class _ModeFns:
     """Compiled functions of one mode, built on first use."""
 
     def __init__(self, hi: "HybridIntegrator", mode: tuple):
-        s = hi.system
+        s, self.hi = hi.system, hi
         self.mm = mm = s.mode_model(mode)
         nx, nq = hi.nx, hi.nq
         t, x, p, u = tsym, s.x, s.p, s.u
@@ -176,7 +176,9 @@ class _ModeFns:
     def part(self):
         """The CVODES integrator over one stretch [t0, t0 + h] (x0, p = [p; t0; h], u)."""
         if self._part is None:
+            t0 = _time.perf_counter()
             self._part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
+            self.hi.build_s += _time.perf_counter() - t0
         return self._part
 
     def chunk(self, M, dt):
@@ -186,8 +188,10 @@ class _ModeFns:
             # output grid (CasADi's tracker, #3189); IDAS handles them, so systems with inputs
             # use IDAS for chunks (the short constant-input steps stay on CVODES).
             plugin = "idas" if self.dae_chunk["u"].numel() else "cvodes"
+            t0 = _time.perf_counter()
             self._chunks[key] = ca.integrator("chunk", plugin, self.dae_chunk, 0.0,
                                               [dt * (k + 1) for k in range(M)], self.opts)
+            self.hi.build_s += _time.perf_counter() - t0
         return self._chunks[key]
 
     def gmap(self, n):

@@ -92,7 +92,7 @@ def road_overrides(axis, speed_kmh, peak_hull_rate=None) -> dict:
 
 def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hull=None,
              dff=None, compare_dff=False, dither=True, gains=None, settle_s=None,
-             peak_hull_rate=None, progress=None, axis=None) -> SimulateResult:
+             peak_hull_rate=None, progress=None, axis=None, integrator="rk4") -> SimulateResult:
     """One closed-loop road run at `speed_kmh` [km/h] for `duration` [s] (and one without
     disturbance feed-forward if `compare_dff`).
 
@@ -103,7 +103,9 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     metrics start after this time [s] (default: the model file's options.settle_s);
     peak_hull_rate: choose the sine road's amplitude for this peak hull rate [rad/s];
     progress(t): called as the run advances; axis: an ElevationAxis to reuse (then model,
-    road, hull, dff, dither and gains are its own).
+    road, hull, dff, dither and gains are its own); integrator: 'rk4' (fixed-step RK4,
+    compiled: about 5x faster than CVODES here, with the smaller error against a tight
+    run) or 'cvodes'.
     """
     if not duration > 0:
         raise InputError(f"--duration {duration} s must be > 0")
@@ -112,16 +114,18 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     t0 = time.perf_counter()
     if axis is None:
         axis = ElevationAxis(model, road=road, hull=hull, dff=dff, dither=dither,
-                             overrides=gains)
+                             overrides=gains, integrator=integrator)
         axis.integrator.compile([axis.system.initial_mode])
     settle = axis.settle_s if settle_s is None else float(settle_s)
     if not 0 <= settle < duration:
         raise InputError(f"--settle {settle} s must be in [0, duration = {duration} s)")
     ov = road_overrides(axis, speed_kmh, peak_hull_rate)
     build_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    res = axis.run(duration, ov, progress=progress)
-    wall_s = time.perf_counter() - t1
+    t1, b1 = time.perf_counter(), axis.integrator.build_s
+    res = axis.run(duration, ov, progress=progress, integrator=integrator)
+    run_build_s = axis.integrator.build_s - b1      # modes first entered in the run
+    build_s += run_build_s
+    wall_s = time.perf_counter() - t1 - run_build_s
     summary = {
         "speed_kmh": float(speed_kmh), "duration_s": float(duration),
         "road": axis.describe_road() | ({"amplitude_m": ov["road.amplitude"]}
@@ -131,12 +135,13 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
         "k_s_mm_per_rad_s": axis.values["controller.k_s"] * 1e3,
         "gains": gains_of(axis), "build_s": build_s, "wall_s": wall_s,
-        "solver": {"dt_s": axis.dt, **{k: v for k, v in res.stats.items() if k != "wall_s"}},
+        "solver": {"dt_s": axis.dt, **{k: v for k, v in res.stats.items() if k != "wall_s"},
+                   **axis.integrator.build_stats},
     }
     out = SimulateResult(summary, res, axis=axis)
     if compare_dff:
         ov0 = dict(ov, **{"controller.k_dff": 0.0})
-        r0 = axis.run(duration, ov0, progress=progress)
+        r0 = axis.run(duration, ov0, progress=progress, integrator=integrator)
         summary["metrics_no_dff"] = metrics.stabilization(r0.t, _error(r0), settle)
         out.result_no_dff = r0
     return out

@@ -126,11 +126,14 @@ class ElevationAxis:
     reference : 'zero' | 'step' | 'sat_sine' (the controller's reference generator).
     quadratures : callable(system) -> {name: SX integrand in model variables}, integrated
         with the states (integral costs, with sensitivities).
+    integrator : 'cvodes' | 'rk4' (fixed-step RK4 in the same event loop, compiled when a
+        C compiler is there; runs with sensitivities use CVODES); rk4_step [s] its
+        largest step (HybridIntegrator).
     """
 
     def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
                  reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
-                 chunk=200, quadratures=None):
+                 chunk=200, quadratures=None, integrator="cvodes", rk4_step=None):
         self.model = load_model(model)
         opt = self.model.section("options")
         self.options = opt
@@ -173,7 +176,8 @@ class ElevationAxis:
         self.integrator = HybridIntegrator(
             self.system, self.dt, rtol=float(rtol or opt.get("rtol", 1e-7)),
             atol=float(atol or opt.get("atol", 1e-9)), chunk=chunk,
-            quadratures=quadratures(self.system) if quadratures else None)
+            quadratures=quadratures(self.system) if quadratures else None,
+            integrator=integrator, rk4_step=rk4_step)
         self._x0_fn = self._initial_state_function()
 
     # ---- parameters ---------------------------------------------------------------------
@@ -260,8 +264,10 @@ class ElevationAxis:
                                 for n in names])
 
     # ---- runs ----------------------------------------------------------------------------
-    def run(self, duration, overrides=None, sens=None, progress=None, sens_scale=None):
-        """`sens_scale`: {parameter: typical magnitude} (HybridIntegrator.run)."""
+    def run(self, duration, overrides=None, sens=None, progress=None, sens_scale=None,
+            integrator=None):
+        """`sens_scale`: {parameter: typical magnitude}; `integrator`: 'cvodes' | 'rk4'
+        for this run (default: the axis's) (HybridIntegrator.run)."""
         p = self.param_vector(overrides)
         x0 = self.initial_state(p)
         th0 = x0[self.system.state_names.index("joint.theta_r")]
@@ -272,7 +278,8 @@ class ElevationAxis:
                              f"[{lo:.4g}, {hi:.4g}] rad; use a gentler road or start point")
         x0s = self.initial_state_sens(p, sens) if sens else None
         return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s,
-                                   progress=progress, sens_scale=sens_scale)
+                                   progress=progress, sens_scale=sens_scale,
+                                   integrator=integrator)
 
     def describe_road(self) -> dict:
         if self.profile is None:
