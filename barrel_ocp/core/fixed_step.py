@@ -38,9 +38,12 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-#: Compiler flags: -O1 runs these straight-line functions as fast as -O2/-O3 (measured on
-#: the elevation axis's RK4 interval) and compiles faster.
+#: Compiler flags: -O1 runs these straight-line functions about as fast as -O2/-O3 (the
+#: elevation axis's RK4 interval) and compiles faster; a source above LARGE_SOURCE
+#: characters (the ISO 8608 road's harmonic sum written out in every function: -O1 took
+#: about 50 s per mode) is compiled with -O0 (about 9 s).
 CFLAGS = ("-O1", "-fPIC", "-shared")
+LARGE_SOURCE = 2_000_000
 #: The default largest RK4 step [s] (the thesis's fixed step).
 DEFAULT_STEP_S = 5e-4
 #: The default step is at most this fraction of the stability limit at the start.
@@ -91,7 +94,11 @@ def stability_factor(z) -> np.ndarray:
     return np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
 
 
-_RAYS = np.linspace(0.0, 3.0, 151)[1:]       # the region lies within |z| < 2.9
+_RAYS = np.linspace(0.0, 3.0, 151)[1:]       # the region lies within |z| < 2.97
+#: The smallest |z| on the boundary of RK4's stability region in the left half-plane
+#: (at arg z = 123 deg; 2.785 on the negative real axis, 2.828 on the imaginary axis):
+#: a step with h max|lambda| below it is stable whatever the eigenvalues' directions.
+SAFE_RADIUS = 2.615
 
 
 def stability_limit(eigenvalues) -> float:
@@ -146,7 +153,9 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
     for F in funcs:
         cg.add(F)
     src = cg.dump()
-    key = hashlib.sha256("\0".join([src, cc, " ".join(CFLAGS), ca.__version__]).encode())
+    flags = CFLAGS if len(src) <= LARGE_SOURCE else ("-O0", *CFLAGS[1:])
+    stats["cflags"] = " ".join(flags)
+    key = hashlib.sha256("\0".join([src, cc, " ".join(flags), ca.__version__]).encode())
     d = cache_dir()
     so = d / f"{tag}_{key.hexdigest()[:24]}.so"
     if so.exists():
@@ -157,7 +166,7 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 c, out = Path(tmp) / f"{tag}.c", Path(tmp) / "lib.so"
                 c.write_text(src)
-                r = subprocess.run([cc, *CFLAGS, str(c), "-o", str(out), "-lm"],
+                r = subprocess.run([cc, *flags, str(c), "-o", str(out), "-lm"],
                                    capture_output=True, text=True)
                 if r.returncode != 0:
                     raise OSError((r.stderr.strip().splitlines() or ["failed"])[-1][:200])

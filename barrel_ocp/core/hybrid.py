@@ -260,19 +260,19 @@ class _RK4Fns(_ModeFns):
             sx = F.sx_in()
             return ca.Function(name, sx, F.call(sx), F.name_in(), F.name_out(), {"cse": True})
 
+        # (gjac serves only the sensitivities' saltation: CVODES runs; not compiled)
         funcs = [fixed_step.rk4_part(ode, xs, s.p, s.u, nsub, "bo_part"),
                  fixed_step.rk4_part(ode, xs, s.p, s.u, 2 * nsub, "bo_fine"),
                  ca.Function("bo_jac", [t, xa, s.p, s.u], [jac], ["t", "x", "p", "u"], ["J"]),
-                 named(self.f, "bo_f"), named(self.g, "bo_g"), named(self.gjac, "bo_gjac"),
-                 named(self.noise, "bo_noise")]
+                 named(self.f, "bo_f"), named(self.g, "bo_g"), named(self.noise, "bo_noise")]
         funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.resets)]
         if hi.compiled:
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split(),
                             f"n{nsub}"])
             funcs = fixed_step.compile_functions(funcs, tag, hi.build_stats) or funcs
-        (self._rk_part, self.fine, self.jac, self.f, self.g, self.gjac,
-         self.noise), self.resets = funcs[:7], funcs[7:]
+        (self._rk_part, self.fine, self.jac, self.f, self.g, self.noise), self.resets = \
+            funcs[:6], funcs[6:]
         self._fines = {}
 
     @property
@@ -453,13 +453,18 @@ class HybridIntegrator:
         for m in modes or self.system.all_modes():
             self.fns(m, self.default_nsub() if self.integrator == "rk4" else None)
 
-    def stability_limit(self, mode, t, x, p, u, nsub=None) -> float:
+    def stability_limit(self, mode, t, x, p, u, nsub=None, step=None) -> float:
         """The largest stable RK4 step [s] at (t, x) in `mode`, from the eigenvalues of
         the Jacobian of the right-hand side (`fixed_step.stability_limit`); `nsub`: whose
-        RK4 functions evaluate it (default: those of the default step)."""
+        RK4 functions evaluate it (default: those of the default step). With `step` [s]
+        given, a step that is stable for any eigenvalue directions returns the lower
+        bound SAFE_RADIUS / max|lambda| instead of the exact limit."""
         fn = self.fns(mode, nsub or self.default_nsub())
-        J = self.call(fn.jac, t=t, x=x, p=p, u=u)["J"]
-        return fixed_step.stability_limit(np.linalg.eigvals(J))
+        lam = np.linalg.eigvals(self.call(fn.jac, t=t, x=x, p=p, u=u)["J"])
+        rho = float(np.abs(lam).max()) if len(lam) else 0.0
+        if step is not None and step * rho <= fixed_step.SAFE_RADIUS:
+            return fixed_step.SAFE_RADIUS / rho if rho else float("inf")
+        return fixed_step.stability_limit(lam)
 
     # ------------------------------------------------------------------------------------
     def run(self, duration: float, *, x0=None, params=None, u=None, t0=0.0, mode=None,
@@ -530,6 +535,8 @@ class HybridIntegrator:
                                  f"{s.mode_names(mode)}); give a smaller rk4_step or use "
                                  "integrator='cvodes'")
         run = _Run(self, tg, p, u, Ep, ns, cs, nsub)
+        if nsub is not None:
+            run.stats["rk4_stability_limit_s"] = h_lim      # at the start
         run.progress = progress
         try:
             return run.go(x, S if ns else None, mode, sens)
@@ -654,7 +661,7 @@ class _Run:
         self.stats = {"integrator": "cvodes" if nsub is None else "rk4",
                       "chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
         if nsub is not None:
-            self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_stability_limit_s": np.inf,
+            self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_entry_checks": 0,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
                                "rk4_cvodes_chunks": 0, "rk4_cvodes_intervals": 0})
         self.progress = None
@@ -1036,8 +1043,9 @@ class _Run:
 
     def _check_step(self, t, x, ua):
         """RK4 at a mode entry: the step must be within the stability limit there."""
-        lim = self.hi.stability_limit(self.mode, t, x, self.p, ua, self.nsub)
-        self.stats["rk4_stability_limit_s"] = min(self.stats["rk4_stability_limit_s"], lim)
+        lim = self.hi.stability_limit(self.mode, t, x, self.p, ua, self.nsub,
+                                      step=self.hi.dt / self.nsub)
+        self.stats["rk4_entry_checks"] += 1
         if self.hi.dt / self.nsub > lim:
             raise RK4Refused(f"rk4: the step {self.hi.dt / self.nsub:.4g} s is above the "
                              f"stability limit {lim:.4g} s on entering mode "

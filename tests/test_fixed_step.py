@@ -1,0 +1,196 @@
+"""The fixed-step (RK4) path of the hybrid integrator, against closed forms and CVODES.
+
+- RK4 on the harmonic oscillator x'' = -w^2 x: the closed form cos(w t), and the global
+  error falling 16-fold when the step halves (fourth order).
+- x' = -k x: RK4 is stable only for h k < 2.785; a step above that is refused, the
+  default step stays below it, and a mode entered later with a faster pole is caught.
+- The elevation axis at 40 km/h: the RK4 run's peak stabilisation error within 0.1 % of
+  an rtol 1e-10 CVODES run, with the same events.
+- Compiled libraries are cached by their source: a second build loads, not compiles;
+  without a C compiler the same run is interpreted and gives the same numbers.
+"""
+
+import math
+import shutil
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from barrel_ocp.core import Fragment, HybridIntegrator, assemble, fixed_step, time
+from barrel_ocp.core.hybrid import RK4Refused
+from barrel_ocp.errors import InputError
+
+HAVE_CC = fixed_step.find_compiler() is not None
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("BARREL_OCP_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+class Oscillator(Fragment):
+    """x'' = -w^2 x as (x, v)."""
+
+    def __init__(self, name="osc"):
+        super().__init__(name)
+        w = self.parameter("w", "rad/s", default=2 * math.pi)
+        x = self.state("x", "m", start=1.0)
+        v = self.state("v", "m/s")
+        self.equation(self.der(x) - v, "rate")
+        self.equation(self.der(v) + w**2 * x, "spring")
+
+
+class Decay(Fragment):
+    """x' = -k x, and -k_fast x after a clock guard at t_switch (mode 'fast')."""
+
+    def __init__(self, name="decay", k=100.0, k_fast=100.0, t_switch=10.0):
+        super().__init__(name)
+        k = self.parameter("k", "1/s", default=k)
+        kf = self.parameter("k_fast", "1/s", default=k_fast)
+        ts = self.parameter("t_switch", "s", default=t_switch)
+        x = self.state("x", "", start=1.0)
+        self.set_modes(("slow", "fast"), "slow")
+        self.mode_equation({"slow": self.der(x) + k * x, "fast": self.der(x) + kf * x}, "decay")
+        self.guard("slow", "switch", ts - time, "fast")
+
+
+def system(frag):
+    top = Fragment("top")
+    top.add(frag)
+    return assemble(top)
+
+
+def test_rk4_oscillator_closed_form_and_fourth_order():
+    """One second of x'' = -(2 pi)^2 x from x = 1: x(1) = cos(2 pi) = 1, v(1) = 0. The
+    error with n steps against 2n: ratio 16 (h^4) within 10 %."""
+    x, p, u = ca.SX.sym("x", 2), ca.SX.sym("w"), ca.SX(0, 1)
+    ode = lambda t, z: ca.vertcat(z[1], -p**2 * z[0])
+    exact = np.array([1.0, 0.0])
+    errs = []
+    for n in (50, 100, 200):
+        F = fixed_step.rk4_part(ode, x, p, u, n)
+        xf = np.array(F([1.0, 0.0], [2 * math.pi, 0.0, 1.0], ca.DM(0, 1))).ravel()
+        errs.append(np.abs(xf - exact).max())
+    assert errs[-1] < 1e-6
+    for a, b in zip(errs, errs[1:]):
+        assert 16 * 0.9 < a / b < 16 * 1.1, errs
+
+
+def test_rk4_run_of_the_oscillator_against_cvodes_and_closed_form():
+    s = system(Oscillator())
+    hi = HybridIntegrator(s, 0.01, integrator="rk4", rk4_step=1e-3, rk4_rtol=1e-6,
+                          rk4_atol=1e-8)
+    r = hi.run(2.0)
+    assert r.stats["integrator"] == "rk4" and r.stats["rk4_cvodes_intervals"] == 0
+    assert np.abs(r.state("osc.x") - np.cos(2 * math.pi * r.t)).max() < 1e-8
+    assert 0 < r.stats["rk4_local_error"] <= 1
+
+
+def test_stability_limit_of_rk4():
+    assert fixed_step.stability_limit([-1.0]) == pytest.approx(2.7853, abs=1e-4)
+    assert fixed_step.stability_limit([-1e-12 + 1j]) == pytest.approx(2 * math.sqrt(2), abs=1e-4)
+    assert fixed_step.stability_limit([0.5, 1j * 0]) == math.inf      # growth, not a limit
+    # The limit is where one step's growth |R(h lambda)| passes 1.
+    for lam in (-3.0, -1 + 2j, -0.2 + 5j):
+        h = fixed_step.stability_limit([lam])
+        assert fixed_step.stability_factor(0.999 * h * lam) <= 1
+        assert fixed_step.stability_factor(1.001 * h * lam) > 1
+
+
+def test_a_step_above_the_stability_limit_is_refused():
+    """k = 1e4 1/s: the limit is 2.785e-4 s; a 1 ms step is refused. The default step is
+    at most half the limit (h k <= 1.39): stable, but one step's growth R(-h k) is off
+    e^(-h k) by 7 % at h k = 1.25, which the error estimate sees: CVODES takes those
+    intervals (or, with fallback off, the run is refused)."""
+    s = system(Decay(k=1e4, k_fast=1e4))
+    with pytest.raises(InputError, match="stability"):
+        HybridIntegrator(s, 1e-3, integrator="rk4", rk4_step=1e-3).run(0.01)
+    r = HybridIntegrator(s, 1e-3, integrator="rk4", rtol=1e-10, atol=1e-12).run(0.003)
+    assert r.stats["rk4_step_s"] <= 0.5 * 2.7853e-4 * 1.0001
+    assert r.stats["rk4_cvodes_intervals"] > 0
+    assert np.abs(r.state("decay.x") - np.exp(-1e4 * r.t)).max() < 1e-8
+    with pytest.raises(RK4Refused, match="local error"):
+        HybridIntegrator(s, 1e-3, integrator="rk4", fallback=False).run(0.003)
+
+
+def test_a_faster_mode_entered_later_is_caught():
+    """k = 10 until t = 0.05 s, then 1e4: the 0.5 ms step is stable in the first mode and
+    not in the second. Refused (fallback off), or run by CVODES (fallback on)."""
+    s = system(Decay(k=10.0, k_fast=1e4, t_switch=0.05))
+    hi = HybridIntegrator(s, 1e-3, integrator="rk4", fallback=False)
+    with pytest.raises(RK4Refused, match="stability limit"):
+        hi.run(0.1)
+    hi = HybridIntegrator(s, 1e-3, integrator="rk4", rtol=1e-10, atol=1e-12)
+    r = hi.run(0.1)
+    assert r.stats["integrator"] == "cvodes" and "stability limit" in r.stats["fallback"]
+    t = r.t
+    exact = np.where(t <= 0.05, np.exp(-10 * t), math.exp(-0.5) * np.exp(-1e4 * (t - 0.05)))
+    assert np.abs(r.state("decay.x") - exact).max() < 1e-7
+
+
+def test_sensitivities_stay_on_cvodes():
+    s = system(Oscillator())
+    hi = HybridIntegrator(s, 0.01, integrator="rk4")
+    r = hi.run(0.5, sens=["osc.w"])
+    assert r.stats["integrator"] == "cvodes"
+    with pytest.raises(InputError, match="cvodes"):
+        hi.run(0.5, sens=["osc.w"], integrator="rk4")
+
+
+def peak(res):
+    e = res.value("barrel.flange.phi") - res.value("reference.theta_ref")
+    return np.abs(e[res.t >= 2.0]).max()
+
+
+def test_elevation_axis_rk4_against_a_tight_cvodes_run():
+    """6 s at 40 km/h: the fast path's peak error within 0.1 % of rtol 1e-10 CVODES, the
+    same events in the same order at times within 0.1 ms."""
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ov = {"road.speed": 40 / 3.6}
+    fast = ElevationAxis(integrator="rk4").run(6.0, ov)
+    tight = ElevationAxis(rtol=1e-10, atol=1e-12).run(6.0, ov)
+    assert fast.stats["integrator"] == "rk4"
+    assert len(tight.events) > 0
+    assert [(e.guard, e.mode_after) for e in fast.events] == \
+        [(e.guard, e.mode_after) for e in tight.events]
+    assert max(abs(a.t - b.t) for a, b in zip(fast.events, tight.events)) < 1e-4
+    assert abs(peak(fast) / peak(tight) - 1) < 1e-3
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_compiled_library_is_cached_and_reused(cache):
+    s = system(Oscillator())
+    hi = HybridIntegrator(s, 0.01, integrator="rk4")
+    r1 = hi.run(1.0)
+    assert hi.build_stats["libraries_compiled"] == 1 and len(list(cache.glob("*.so"))) == 1
+    hi2 = HybridIntegrator(system(Oscillator()), 0.01, integrator="rk4")
+    r2 = hi2.run(1.0)
+    assert hi2.build_stats.get("libraries_compiled", 0) == 0
+    assert hi2.build_stats["libraries_reused"] == 1
+    assert np.array_equal(r1.x, r2.x)
+
+
+def test_without_a_compiler_the_run_is_interpreted(monkeypatch, capsys):
+    monkeypatch.setenv("CC", "/nonexistent/cc")
+    monkeypatch.setattr(fixed_step, "_said", set())
+    s = system(Oscillator())
+    hi = HybridIntegrator(s, 0.01, integrator="rk4", rk4_step=1e-3)
+    r = hi.run(2.0)
+    err = capsys.readouterr().err
+    assert "no C compiler" in err and err.count("\n") == 1
+    assert hi.build_stats["compiler"] is None
+    assert np.abs(r.state("osc.x") - np.cos(2 * math.pi * r.t)).max() < 1e-8
+    if HAVE_CC:
+        monkeypatch.delenv("CC")
+        rc = HybridIntegrator(system(Oscillator()), 0.01, integrator="rk4", rk4_step=1e-3).run(2.0)
+        assert np.abs(rc.x - r.x).max() < 1e-12
+
+
+def test_no_compiler_on_path(monkeypatch, capsys, tmp_path):
+    """PATH without gcc/cc and no $CC: interpreted as well."""
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert shutil.which("gcc") is None
+    assert fixed_step.find_compiler() is None
