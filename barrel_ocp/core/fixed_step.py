@@ -76,6 +76,18 @@ def rk4_part(ode, xs, p_extra, u, n: int, name="bo_part") -> ca.Function:
                        ["xf"], {"cse": True})
 
 
+def repeat_steps(step: ca.Function, n: int, npar: int, name="rk4_part") -> ca.Function:
+    """Function (x0, p = [p; t0; h], u) -> xf: `step` (one step of h, same interface)
+    n times with h/n (the compiled code holds one step; this composes the calls)."""
+    x0, pp = ca.MX.sym("x0", step.size1_in(0)), ca.MX.sym("p", npar + 2)
+    u = ca.MX.sym("u", step.size1_in(2))
+    p, t0, hh = pp[:npar], pp[npar], pp[npar + 1] / n
+    x = x0
+    for i in range(n):
+        x = step(x, ca.vertcat(p, t0 + i * hh, hh), u)
+    return ca.Function(name, [x0, pp, u], [x], ["x0", "p", "u"], ["xf"])
+
+
 def rk4_chunk(part: ca.Function, M: int, dt: float, npar: int) -> ca.Function:
     """Function (x0, p = [p; t0], u (nu, M)) -> xf (nx, M): `part` over M output intervals
     of dt (a CasADi mapaccum: the CVODES chunk integrator's interface)."""

@@ -261,8 +261,7 @@ class _RK4Fns(_ModeFns):
             return ca.Function(name, sx, F.call(sx), F.name_in(), F.name_out(), {"cse": True})
 
         # (gjac serves only the sensitivities' saltation: CVODES runs; not compiled)
-        funcs = [fixed_step.rk4_part(ode, xs, s.p, s.u, nsub, "bo_part"),
-                 fixed_step.rk4_part(ode, xs, s.p, s.u, 2 * nsub, "bo_fine"),
+        funcs = [fixed_step.rk4_part(ode, xs, s.p, s.u, 1, "bo_step"),
                  ca.Function("bo_jac", [t, xa, s.p, s.u], [jac], ["t", "x", "p", "u"], ["J"]),
                  named(self.f, "bo_f"), named(self.g, "bo_g"), named(self.noise, "bo_noise")]
         funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.resets)]
@@ -271,8 +270,9 @@ class _RK4Fns(_ModeFns):
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split(),
                             f"n{nsub}"])
             funcs = fixed_step.compile_functions(funcs, tag, hi.build_stats) or funcs
-        (self._rk_part, self.fine, self.jac, self.f, self.g, self.noise), self.resets = \
-            funcs[:6], funcs[6:]
+        (step, self.jac, self.f, self.g, self.noise), self.resets = funcs[:5], funcs[5:]
+        self._rk_part = fixed_step.repeat_steps(step, nsub, self.npar)
+        self.fine = fixed_step.repeat_steps(step, 2 * nsub, self.npar, "rk4_fine")
         self._fines = {}
 
     @property
@@ -960,7 +960,7 @@ class _Run:
                 if redo:
                     # RK4 above its tolerances here (a fast transient): these intervals
                     # by CVODES, then RK4 again.
-                    Xc = self._cvodes_chunk(k, x, redo, M, t_cur)[:n_av]
+                    Xc = self._cvodes_chunk(k, x, redo, t_cur)
                     n_av = len(Xc)
                     hit = self._scan(fn, k, x, Xc)
                     if hit is not None and hit[0] > n_av:
@@ -1057,21 +1057,19 @@ class _Run:
         steps; the difference times 16/15 is the error of the result (`fixed_step`), in
         CVODES's weighted RMS norm with the RK4 tolerances (weights rk4_rtol |x| +
         rk4_atol on the nominal-scaled states: 1 = at the tolerance). Returns 0, or how
-        many intervals to integrate with CVODES instead (through the last sample above
-        the tolerance)."""
+        many intervals to integrate with CVODES instead: where a sample is above the
+        tolerance every interval up to the next sample is estimated, and CVODES takes
+        them through the last one above it."""
         if not n:
             return 0
-        i = np.arange(0, n, self.hi.err_stride)
         XX = np.vstack([x[None, :], Xc]) / self.n
-        r = self.hi.call(fn.fine_map(len(i)), x0=XX[i].T, p=np.concatenate([self.p, [self.hi.dt]]),
-                         t0=self.tg[k + i][None, :], u=self.u[k + i].T)
-        fine = r["xf"].T
-        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
-        err = np.sqrt(np.mean(((XX[i + 1] - fine) * (16 / 15) / w) ** 2, axis=1))
-        err[~np.isfinite(err)] = np.inf
+        err = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
         bad = np.nonzero(err > 1)[0]
-        self.stats["rk4_error_samples"] += len(i)
-        ok = np.delete(err, bad)
+        if len(bad):
+            i = np.arange(0, min(n, int(bad[-1]) * self.hi.err_stride + self.hi.err_stride))
+            err = self._local_errors(fn, k, XX, i)
+            bad = np.nonzero(err > 1)[0]
+        ok = err[err <= 1]
         if len(ok):
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(ok.max()))
         if not len(bad):
@@ -1080,19 +1078,31 @@ class _Run:
         if not self.hi.fallback:
             raise RK4Refused(f"rk4: local error {err[j]:.3g} x the tolerances (rtol "
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
-                             f"{self.tg[k + i[j]]:.6f} s with the step "
+                             f"{self.tg[k + j]:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
-        return int(min(n, i[j] + self.hi.err_stride))
+        return j + 1
 
-    def _cvodes_chunk(self, k, x, m, M, t_cur):
-        """CVODES over at least m (a power of two, at most M) intervals from grid point k."""
-        Mc = int(min(M, 2 ** int(np.ceil(np.log2(max(m, 8))))))
+    def _local_errors(self, fn, k, XX, i):
+        """The local-error estimates (`_estimate`) of intervals k + i (XX: the scaled
+        states at grid points k, k+1, ...)."""
+        r = self.hi.call(fn.fine_map(len(i)), x0=XX[i].T,
+                         p=np.concatenate([self.p, [self.hi.dt]]),
+                         t0=self.tg[k + i][None, :], u=self.u[k + i].T)
+        fine = r["xf"].T
+        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
+        err = np.sqrt(np.mean(((XX[i + 1] - fine) * (16 / 15) / w) ** 2, axis=1))
+        err[~np.isfinite(err)] = np.inf
+        self.stats["rk4_error_samples"] += len(i)
+        return err
+
+    def _cvodes_chunk(self, k, x, m, t_cur):
+        """CVODES over the m intervals from grid point k."""
         fn = self.hi.fns(self.mode)
-        useg = self.u[k: k + Mc]
-        if len(useg) < Mc:
-            useg = np.vstack([useg, np.repeat(self.u[-1:], Mc - len(useg), axis=0)])
+        useg = self.u[k: k + m]
+        if len(useg) < m:
+            useg = np.vstack([useg, np.repeat(self.u[-1:], m - len(useg), axis=0)])
         self.stats["rk4_cvodes_chunks"] += 1
-        r = self._call(fn.chunk(Mc, self.hi.dt), "in a chunk", t_cur, x0=x / self.n,
+        r = self._call(fn.chunk(m, self.hi.dt), "in a chunk", t_cur, x0=x / self.n,
                        p=np.concatenate([self.p, [t_cur]]), u=useg.T)
         return (r["xf"] * self.n[:, None]).T
 
