@@ -24,8 +24,9 @@ from barrel_ocp.errors import InputError
 HAVE_CC = fixed_step.find_compiler() is not None
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture
 def cache(tmp_path, monkeypatch):
+    """An empty cache directory (other tests share the user's cache, as runs do)."""
     monkeypatch.setenv("BARREL_OCP_CACHE", str(tmp_path / "cache"))
     return tmp_path / "cache"
 
@@ -172,7 +173,7 @@ def test_compiled_library_is_cached_and_reused(cache):
     assert np.array_equal(r1.x, r2.x)
 
 
-def test_without_a_compiler_the_run_is_interpreted(monkeypatch, capsys):
+def test_without_a_compiler_the_run_is_interpreted(monkeypatch, capsys, cache):
     monkeypatch.setenv("CC", "/nonexistent/cc")
     monkeypatch.setattr(fixed_step, "_said", set())
     s = system(Oscillator())

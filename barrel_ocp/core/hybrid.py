@@ -114,10 +114,11 @@ class SimResult:
             sel = np.nonzero(self.mode_index == mi)[0]
             if len(sel) == 0:
                 continue
-            f = self.integrator.value_function(mode, names)
-            v = f(self.t[sel][None, :], self.x[sel, :nx].T, self.params,
-                  self.u[sel].T if self.u.shape[1] else np.zeros((0, len(sel))))
-            out[sel] = np.array(v).T
+            F = self.integrator.value_function(mode, names).map("vals", "serial", len(sel),
+                                                                [2], [])   # p not repeated
+            v = _Buffered(F)(t=self.t[sel][None, :], x=self.x[sel, :nx].T, p=self.params,
+                             u=self.u[sel].T)
+            out[sel] = v["v"].T
         return out
 
     def value_sens(self, name) -> np.ndarray:
@@ -141,12 +142,12 @@ class _ModeFns:
         f = ca.vertcat(mm.exprs["xdot"], *quad)
         xa = ca.vertcat(x, hi.qsym)
         args, argn = [t, xa, p, u], ["t", "x", "p", "u"]
-        self.f = ca.Function("f", args, [f], argn, ["f"])
+        D = ca.densify          # dense outputs: every call goes through a FunctionBuffer
+        self.f = ca.Function("f", args, [D(f)], argn, ["f"])
         g = mm.exprs["g"]
         self.ng = g.shape[0]
         gdot = ca.jtimes(g, xa, f) + ca.jacobian(g, t) if self.ng else ca.SX(0, 1)
-        self.g = ca.Function("g", args, [g, gdot], argn, ["g", "gdot"])
-        D = ca.densify          # dense outputs: every call goes through a FunctionBuffer
+        self.g = ca.Function("g", args, [D(g), D(gdot)], argn, ["g", "gdot"])
         self.gjac = ca.Function("gjac", args, [g, D(ca.jacobian(g, xa)), D(ca.jacobian(g, t)),
                                                D(ca.jacobian(g, p))], argn, ["g", "gx", "gt", "gp"])
         # What a state error of one nominal value per state does to each guard (the
@@ -621,8 +622,10 @@ class HybridIntegrator:
                 raise InputError(f"unknown variable(s) {bad}")
             v = s.mode_model(mode).exprs["values"]
             e = ca.vertcat(*[v[s.value_names.index(n)] for n in names])
-            self._values[key] = ca.Function("vals", [tsym, s.x, s.p, s.u], [e])
+            self._values[key] = ca.Function("vals", [tsym, s.x, s.p, s.u], [ca.densify(e)],
+                                            ["t", "x", "p", "u"], ["v"])
         return self._values[key]
+
 
     def _value_sens(self, res: SimResult, name):
         s = self.system
