@@ -270,10 +270,17 @@ class _RK4Fns(_ModeFns):
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split(),
                             f"n{nsub}"])
-            funcs = fixed_step.compile_functions(funcs, tag, hi.build_stats) or funcs
-        (step, self.jac, self.f, self.g, self.noise), self.resets = funcs[:5], funcs[5:]
-        self._rk_part = fixed_step.repeat_steps(step, nsub, self.npar)
-        self.fine = fixed_step.repeat_steps(step, 2 * nsub, self.npar, "rk4_fine")
+            lib = fixed_step.compile_functions(funcs, tag, hi.build_stats)
+        else:
+            lib = None
+        (step, self.jac, self.f, self.g, self.noise), self.resets = (lib or funcs)[:5], \
+            (lib or funcs)[5:]
+        if lib:     # the compiled step, composed
+            self._rk_part = fixed_step.repeat_steps(step, nsub, self.npar)
+            self.fine = fixed_step.repeat_steps(step, 2 * nsub, self.npar, "rk4_fine")
+        else:       # interpreted: the steps written out run 1.5x faster than composed
+            self._rk_part = fixed_step.rk4_part(ode, xs, s.p, s.u, nsub, "bo_part")
+            self.fine = fixed_step.rk4_part(ode, xs, s.p, s.u, 2 * nsub, "bo_fine")
         self._fines = {}
 
     @property
