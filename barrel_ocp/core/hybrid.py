@@ -673,7 +673,8 @@ class _Run:
         if nsub is not None:
             self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_entry_checks": 0,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
-                               "rk4_cvodes_chunks": 0, "rk4_cvodes_intervals": 0})
+                               "rk4_half_step_intervals": 0, "rk4_cvodes_chunks": 0,
+                               "rk4_cvodes_intervals": 0})
         self.progress = None
 
     def fns(self, mode) -> _ModeFns:
@@ -966,17 +967,21 @@ class _Run:
                 if hit is not None and hit[0] > n_av:
                     hit = None
                 n_acc = n_av if hit is None else hit[0]
-                redo = self._estimate(fn, k, x, Xc, n_acc) if self.nsub is not None else 0
-                if redo:
-                    # RK4 above its tolerances here (a fast transient): these intervals
-                    # by CVODES, then RK4 again.
-                    Xc = self._cvodes_chunk(k, x, redo, t_cur)
+                redo = self._estimate(fn, k, x, Xc, n_acc) if self.nsub is not None else None
+                if redo is not None:
+                    # RK4 above its tolerances here: up to the first such interval, then
+                    # that one with the half steps (if they meet the tolerances), or
+                    # CVODES through the last one above them (a fast transient); then
+                    # RK4 again.
+                    Xc = redo if isinstance(redo, np.ndarray) else \
+                        self._cvodes_chunk(k, x, redo, t_cur)
                     n_av = len(Xc)
                     hit = self._scan(fn, k, x, Xc)
                     if hit is not None and hit[0] > n_av:
                         hit = None
                     n_acc = n_av if hit is None else hit[0]
-                    self.stats["rk4_cvodes_intervals"] += n_acc
+                    if not isinstance(redo, np.ndarray):
+                        self.stats["rk4_cvodes_intervals"] += n_acc
                 if n_acc:
                     if S is not None:
                         SS[k + 1: k + 1 + n_acc] = Sc[:n_acc]
@@ -1063,38 +1068,44 @@ class _Run:
 
     def _estimate(self, fn, k, x, Xc, n):
         """Local error of every `err_stride`-th of the first n intervals of an RK4 chunk
-        from grid point k (start x, results Xc): each integrated again with twice the
-        steps; the difference times 16/15 is the error of the result (`fixed_step`), in
-        CVODES's weighted RMS norm with the RK4 tolerances (weights rk4_rtol |x| +
-        rk4_atol on the nominal-scaled states: 1 = at the tolerance). Returns 0, or how
-        many intervals to integrate with CVODES instead: where a sample is above the
-        tolerance every interval up to the next sample is estimated, and CVODES takes
-        them through the last one above it."""
+        from grid point k (start x, results Xc): each integrated again with the half
+        steps; the difference times 16/15 is the error of the result, and 1/16 of it that
+        of the half steps' (`fixed_step`), in CVODES's weighted RMS norm with the RK4
+        tolerances (weights rk4_rtol |x| + rk4_atol on the nominal-scaled states: 1 = at
+        the tolerance). Where a sample is above the tolerance every interval up to the
+        next sample is estimated. Returns None (all within), the results up to and with
+        the first interval above the tolerance, that one from the half steps (when they
+        meet it), or how many intervals CVODES is to integrate instead (through the last
+        one above the tolerance)."""
         if not n:
-            return 0
+            return None
         XX = np.vstack([x[None, :], Xc]) / self.n
-        err = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
+        err, fine = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
         bad = np.nonzero(err > 1)[0]
         if len(bad):
             i = np.arange(0, min(n, int(bad[-1]) * self.hi.err_stride + self.hi.err_stride))
-            err = self._local_errors(fn, k, XX, i)
+            err, fine = self._local_errors(fn, k, XX, i)
             bad = np.nonzero(err > 1)[0]
         ok = err[err <= 1]
         if len(ok):
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(ok.max()))
         if not len(bad):
-            return 0
-        j = int(bad[-1])
+            return None
+        j = int(bad[0])
+        if err[j] / 16 <= 1:
+            self.stats["rk4_half_step_intervals"] += 1
+            self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err[j] / 16)
+            return np.vstack([Xc[:j], fine[j] * self.n])
         if not self.hi.fallback:
             raise RK4Refused(f"rk4: local error {err[j]:.3g} x the tolerances (rtol "
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
                              f"{self.tg[k + j]:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
-        return j + 1
+        return int(bad[-1]) + 1
 
     def _local_errors(self, fn, k, XX, i):
         """The local-error estimates (`_estimate`) of intervals k + i (XX: the scaled
-        states at grid points k, k+1, ...)."""
+        states at grid points k, k+1, ...) and the half steps' scaled results."""
         r = self.hi.call(fn.fine_map(len(i)), x0=XX[i].T,
                          p=np.concatenate([self.p, [self.hi.dt]]),
                          t0=self.tg[k + i][None, :], u=self.u[k + i].T)
@@ -1103,7 +1114,7 @@ class _Run:
         err = np.sqrt(np.mean(((XX[i + 1] - fine) * (16 / 15) / w) ** 2, axis=1))
         err[~np.isfinite(err)] = np.inf
         self.stats["rk4_error_samples"] += len(i)
-        return err
+        return err, fine
 
     def _cvodes_chunk(self, k, x, m, t_cur):
         """CVODES over the m intervals from grid point k."""
