@@ -42,14 +42,14 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ChatteringError, InputError, NumericalError
+from . import fixed_step
+from .assembly import System
+from .fragment import time as tsym
 
 
 class RK4Refused(NumericalError):
     """An RK4 run that cannot meet its tolerances: the local-error estimate above them,
     a step above the stability limit at a mode entry, or a non-finite state."""
-from . import fixed_step
-from .assembly import System
-from .fragment import time as tsym
 
 
 @dataclass
@@ -148,7 +148,7 @@ class _ModeFns:
         self.ng = g.shape[0]
         gdot = ca.jtimes(g, xa, f) + ca.jacobian(g, t) if self.ng else ca.SX(0, 1)
         self.g = ca.Function("g", args, [D(g), D(gdot)], argn, ["g", "gdot"])
-        self.gjac = ca.Function("gjac", args, [g, D(ca.jacobian(g, xa)), D(ca.jacobian(g, t)),
+        self.gjac = ca.Function("gjac", args, [D(g), D(ca.jacobian(g, xa)), D(ca.jacobian(g, t)),
                                                D(ca.jacobian(g, p))], argn, ["g", "gx", "gt", "gp"])
         # What a state error of one nominal value per state does to each guard (the
         # guards' noise levels, `_Run.gtol`).
@@ -157,7 +157,7 @@ class _ModeFns:
         self.resets = []
         for r in mm.resets:
             xp = ca.vertcat(r(t, x, p, u), hi.qsym)
-            self.resets.append(ca.Function("R", args, [xp, D(ca.jacobian(xp, xa)),
+            self.resets.append(ca.Function("R", args, [D(xp), D(ca.jacobian(xp, xa)),
                                                        D(ca.jacobian(xp, p))],
                                            argn, ["xp", "Rx", "Rp"]))
         # Scaled ODEs for CVODES: x = nominal * xs.
