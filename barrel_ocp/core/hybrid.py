@@ -197,7 +197,9 @@ class _ModeFns:
 
     def gmap(self, n):
         if n not in self._gmaps:
+            t0 = _time.perf_counter()
             self._gmaps[n] = self.g.map("gmap", "serial", n, [2], [])   # p not repeated
+            self.hi.build_s += _time.perf_counter() - t0
         return self._gmaps[n]
 
     def sens(self, which, ns, M=1, dt=1.0):
@@ -290,13 +292,16 @@ class _RK4Fns(_ModeFns):
     def chunk(self, M, dt):
         key = (M, dt)
         if key not in self._chunks:
+            t0 = _time.perf_counter()
             self._chunks[key] = fixed_step.rk4_chunk(self._rk_part, M, dt, self.npar)
+            self.hi.build_s += _time.perf_counter() - t0
         return self._chunks[key]
 
     def fine_map(self, m):
         """(x0 (nx, m), p = [p; h], t0 (1, m), u (nu, m)) -> xf (nx, m): the 2 nsub-step
         part from m points over h each."""
         if m not in self._fines:
+            t_build = _time.perf_counter()
             x0 = ca.MX.sym("x0", self.fine.size1_in(0), m)
             pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
             u = ca.MX.sym("u", self.fine.size1_in(2), m)
@@ -304,6 +309,7 @@ class _RK4Fns(_ModeFns):
             self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u],
                                          [self.fine.map(m)(x0, P, u)],
                                          ["x0", "p", "t0", "u"], ["xf"])
+            self.hi.build_s += _time.perf_counter() - t_build
         return self._fines[m]
 
     def sens(self, *a, **k):
@@ -429,7 +435,9 @@ class HybridIntegrator:
         """Evaluate F (an integrator) with numpy arguments; numpy results, by name."""
         key = id(F)
         if key not in self._buffered:       # F kept alive beside its buffer
+            t0 = _time.perf_counter()
             self._buffered[key] = (F, _Buffered(F))
+            self.build_s += _time.perf_counter() - t0
         return self._buffered[key][1](**kw)
 
     @staticmethod
