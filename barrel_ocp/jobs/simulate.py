@@ -104,8 +104,8 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     peak_hull_rate: choose the sine road's amplitude for this peak hull rate [rad/s];
     progress(t): called as the run advances; axis: an ElevationAxis to reuse (then model,
     road, hull, dff, dither and gains are its own); integrator: 'rk4' (fixed-step RK4,
-    compiled: about 5x faster than CVODES here, with the smaller error against a tight
-    run) or 'cvodes'.
+    compiled: 4-11x faster than CVODES on the thesis's roads, errors against a tight run
+    as small) or 'cvodes'.
     """
     if not duration > 0:
         raise InputError(f"--duration {duration} s must be > 0")
