@@ -103,7 +103,11 @@ def case_run(c, repeats, lsoda, interp):
         sh = ScipyHybrid(ax, ov, "LSODA", hi.solver_opts["reltol"], hi.solver_opts["abstol"])
         sh.fast(ax.system.initial_mode)
         t0 = time.perf_counter()
-        tg, _, e = sh.run(D)
+        try:
+            tg, _, e = sh.run(D)
+        except (RuntimeError, TypeError) as err:     # the baseline's own failures
+            out["lsoda_error"] = f"{type(err).__name__}: {err}"
+            return out
         out["lsoda_s"] = time.perf_counter() - t0
         pk = metrics.stabilization(tg, e, min(ax.settle_s, 0.5 * D))["peak_mrad"]
         out["lsoda_err_pct"] = 100 * (pk / pt - 1)
@@ -154,7 +158,9 @@ def main(argv=None):
                      + (f"; interpreted err {r['interp_err_pct']:+.4f}%, same events "
                         f"{r['interp_same_events']}" if "interp_s" in r else "")
                      + (f"; LSODA err {r['lsoda_err_pct']:+.4f}%, {r['lsoda_events']} events"
-                        if "lsoda_s" in r else ""))
+                        if "lsoda_s" in r else "")
+                     + (f"; LSODA baseline failed: {r['lsoda_error']}" if "lsoda_error" in r
+                        else ""))
     print("\n".join(lines))
     out = io.out_dir(a.out)
     io.write_json(out / "benchmark_fast.json", {"machine": info, "runs": rows})
