@@ -11,6 +11,7 @@ The public API, what the command line's jobs are:
     f = b.bode()                           # G_u, G_d, G_ff, margins -> BodeResult
     t = b.tune()                           # optimal gains           -> TuneResult
     c = b.friction_cases()                 # friction test bed       -> FrictionCasesResult
+    s = b.sweep("spec.toml")               # Monte Carlo of simulate -> SweepResult
     ax = b.ElevationAxis()                 # the model itself, to run or analyse
 
 Every result has `.summary` (the JSON the command prints), numpy arrays, `.plot()` (a dict
@@ -23,7 +24,7 @@ pandas is installed). The rooms, each depending only on those above it:
     systems/     compositions: elevation axis, plant variants, operating point, test rigs
     data/        valve records, step windows, the synthetic valve
     analysis/    linearisation, frequency responses, fits, modes, margins, metrics
-    jobs/        simulate, identify, tune, linearize, bode, friction_cases
+    jobs/        simulate, identify, tune, linearize, bode, friction_cases, sweep
     output/      files (JSON, CSV, MAT) and figures
     cli/         one module per sub-command
 
@@ -45,6 +46,7 @@ _API = {
     "linearize": "barrel_ocp.jobs.linearize",
     "bode": "barrel_ocp.jobs.bode",
     "friction_cases": "barrel_ocp.jobs.friction_cases",
+    "sweep": "barrel_ocp.jobs.sweep",
 }
 
 __all__ = [*_API, "__version__"]
@@ -55,6 +57,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs; at run time `__getattr__` loads
     from .jobs.identify import identify  # noqa: F401
     from .jobs.linearize import linearize  # noqa: F401
     from .jobs.simulate import simulate  # noqa: F401
+    from .jobs.sweep import sweep  # noqa: F401
     from .jobs.tune import tune  # noqa: F401
     from .systems.elevation_axis import ElevationAxis  # noqa: F401
 
