@@ -15,12 +15,12 @@ import sys
 
 from .. import __version__
 from ..errors import BarrelError
-from . import bode, friction_cases, identify, make_valve_data, simulate, tune
+from . import bode, friction_cases, identify, make_valve_data, simulate, sweep, tune
 
 __all__ = ["build_parser", "main", "entry_point"]
 
 #: Sub-command modules, in the order `--help` lists them.
-COMMANDS = (simulate, identify, tune, bode, friction_cases, make_valve_data)
+COMMANDS = (simulate, identify, tune, bode, friction_cases, sweep, make_valve_data)
 #: The BLAS/OpenMP thread variables the command line sets (to 1, unless already set).
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 

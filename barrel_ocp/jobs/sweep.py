@@ -570,9 +570,11 @@ def sweep(spec, out="out/sweep", workers=None, scheduler=None, executor=None, pr
     stream). on_record(record): called after each record is written. Writes results.jsonl,
     summary.json, cases.csv and, with `plots`, PNG figures to `out`.
     """
-    from ..output import files
     spec = spec if isinstance(spec, Spec) else load_spec(spec)
-    out = files.out_dir(out)
+    out = Path(out)
+    if not out.is_dir():
+        from ..output.files import out_dir
+        out = out_dir(out)
     cases = spec.cases()
     done = read_results(out / "results.jsonl", spec.hash)
     todo = [c for c in cases if c["id"] not in done]
@@ -612,6 +614,7 @@ def sweep(spec, out="out/sweep", workers=None, scheduler=None, executor=None, pr
     res = SweepResult(spec, sorted(done.values(), key=lambda r: r["id"]), {}, out, len(todo))
     res.summary = _summary(spec, res.records, len(cases))
     if todo or not (out / "summary.json").exists():
+        from ..output import files
         files.write_json(out / "summary.json", res.summary)
         files.write_csv(out / "cases.csv", res.table())
         if plots:
