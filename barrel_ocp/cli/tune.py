@@ -24,6 +24,9 @@ def register(sub):
                    help="SLSQP iterations (default 100)")
     s.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes for the road cases (default: cores)")
+    s.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="run the cases on a Dask cluster: tcp://HOST:PORT or a scheduler file "
+                   "(needs the 'sweep' extra, dask[distributed])")
     s.add_argument("--no-gradient-check", action="store_true", help="skip the finite-difference check")
     s.add_argument("--out", default="out/tune", help="output directory (default out/tune)")
     s.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
@@ -49,8 +52,16 @@ def run(args):
         raise InputError(f"--workers {args.workers} must be >= 1")
     t0 = time.perf_counter()
     say = lambda m: (sys.stderr.write(m + "\n"), sys.stderr.flush())
-    res = tune(args.model, args.objective, start, free, args.max_iter, say, args.workers,
-               not args.no_gradient_check)
+    executor = None
+    if args.scheduler:
+        from ..jobs.sweep import make_executor
+        executor = make_executor(scheduler=args.scheduler)
+    try:
+        res = tune(args.model, args.objective, start, free, args.max_iter, say, args.workers,
+                   not args.no_gradient_check, executor=executor)
+    finally:
+        if executor is not None:
+            executor.shutdown()
     res.wall_s = wall = time.perf_counter() - t0
     write_toml(out / "gains.toml", {"meta": {"source": "barrel-ocp tune", "model": args.model,
                                              "objective_initial": res.objective_initial,

@@ -295,6 +295,15 @@ def _work(task):
     return ev.step_case(gains, free, grad)
 
 
+def _work_on(job):
+    """`_work` in another executor's worker (a sweep pool, a Dask cluster): (model,
+    objective, task), the Evaluators built there on first use."""
+    model, objective, task = job
+    if _EV.get("model") != model or _EV.get("obj") != objective:
+        _init_worker(model, objective)
+    return _work(task)
+
+
 #: The first-order optimality test's thresholds (`kkt`): a constraint (or a bound of z)
 #: within ACTIVE_TOL of its limit is active; the test passes when the Lagrangian's
 #: gradient is below `stationarity` of the objective's gradient (both in z), the largest
@@ -408,8 +417,10 @@ class Tuner:
     runs the sensitivities too (for an A/B of the two strategies)."""
 
     def __init__(self, model, objective: Objective, start: dict, axis, workers=None,
-                 progress=None, eager=False):
-        """`axis`: an ElevationAxis of `model` for the (cheap) linearised damping."""
+                 progress=None, eager=False, executor=None):
+        """`axis`: an ElevationAxis of `model` for the (cheap) linearised damping;
+        `executor`: a concurrent.futures-like executor (`make_executor`) to run the cases
+        on instead of a pool of `workers` processes."""
         self.model, self.obj, self.start = model, objective, dict(start)
         self.free = list(objective.free)
         for k in self.free:
@@ -423,8 +434,10 @@ class Tuner:
         self.workers = workers or min(os.cpu_count() or 1, len(objective.cases) + 1)
         ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
         self.damping = Damping(axis)
-        self.pool = ctx.Pool(self.workers, _init_worker, (model, objective)) if self.workers > 1 else None
-        if self.pool is None:
+        self.executor = executor
+        self.pool = (ctx.Pool(self.workers, _init_worker, (model, objective))
+                     if self.workers > 1 and executor is None else None)
+        if self.pool is None and executor is None:
             _init_worker(model, objective)
         self._cache = {}
         self.scale0 = None
@@ -456,7 +469,10 @@ class Tuner:
                  [("road", i, gains, self.free, grad, tight) for i in range(m - 1)]
                  + [("step", 0, gains, self.free, grad, tight)]]
         self.counts["plain_tight" if tight else "sensitivity" if grad else "plain"] += len(gains_list)
-        res = self.pool.map(_work, tasks, chunksize=1) if self.pool else [_work(t) for t in tasks]
+        if self.executor is not None:
+            res = list(self.executor.map(_work_on, [(self.model, self.obj, t) for t in tasks]))
+        else:
+            res = self.pool.map(_work, tasks, chunksize=1) if self.pool else [_work(t) for t in tasks]
         return [(res[j * m:(j + 1) * m - 1], res[(j + 1) * m - 1]) for j in range(len(gains_list))]
 
     def evaluate(self, z, grad=True):
@@ -776,14 +792,14 @@ def prepare(model="elevation_axis", objective=None, start=None, free=None):
 
 
 def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter=100,
-         progress=None, workers=None, check_gradient=True, ftol=1e-6) -> TuneResult:
+         progress=None, workers=None, check_gradient=True, ftol=1e-6, executor=None) -> TuneResult:
     """Tune the gains; `start` defaults to the model file's (Table 2) gains (see
-    `prepare`); `optimise` for max_iter and ftol."""
+    `prepare`); `optimise` for max_iter and ftol; `executor` runs the cases (Tuner)."""
     if max_iter < 0:
         raise InputError(f"--max-iter {max_iter} must be >= 0")
     obj, base, g0, start_from = prepare(model, objective, start, free)
     progress = progress or (lambda m: None)
-    tuner = Tuner(model, obj, g0, base, workers, progress)
+    tuner = Tuner(model, obj, g0, base, workers, progress, executor=executor)
     try:
         z0 = tuner.z_of(g0)
         ev0 = tuner.evaluate(z0)
