@@ -214,21 +214,26 @@ def test_unreachable_scheduler_exits_2_in_one_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "cannot connect" in err
 
 
-def test_tuner_on_an_executor_evaluates_what_its_own_pool_does():
+def test_tuner_on_an_executor_evaluates_what_its_own_pool_does(tmp_path):
     """A Tuner whose cases run on a sweep executor (2 local processes) gives the objective
-    and constraints of a Tuner running them in this process, bit for bit."""
+    and constraints of a Tuner running them in this process, bit for bit (a 0.5 s road
+    case measured after 0.2 s)."""
+    from barrel_ocp.config.model_file import shipped
     from barrel_ocp.jobs.tune import Tuner, load_objective
     from barrel_ocp.systems.elevation_axis import ElevationAxis
-    obj = load_objective()
+    text = shipped("elevation_axis").read_text()
+    assert "settle_s = 2.0" in text
+    model = str(_write(tmp_path, text.replace("settle_s = 2.0", "settle_s = 0.2"), "model.toml"))
+    obj = load_objective(model)
     obj.cases = obj.cases[1:2]
     obj.cases[0].duration_s = 0.5
     obj.step.duration_s = 0.4
-    base = ElevationAxis(road="sine")
+    base = ElevationAxis(model, road="sine")
     gains = {"pos_kp": 5.0, "pos_ki": 0.0, "vel_kp": 1.2, "vel_ki": 5.0, "vel_kd": 0.0,
              "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0, "k_fc": 0.0, "fc_lead": 0.05}
-    own = Tuner("elevation_axis", obj, gains, base, workers=1)
+    own = Tuner(model, obj, gains, base, workers=1)
     with make_executor(workers=2) as ex:
-        other = Tuner("elevation_axis", obj, gains, base, executor=ex)
+        other = Tuner(model, obj, gains, base, executor=ex)
         z = own.z_of(gains)
         a, b = own.evaluate(z, grad=False), other.evaluate(z, grad=False)
     own.close()
