@@ -148,7 +148,7 @@ print(json.dumps({"changed": changed, "limit": [limit, sys.getrecursionlimit()],
 
 def test_public_api_names_and_their_documentation():
     for name in ("ElevationAxis", "simulate", "identify", "tune", "linearize", "bode",
-                 "friction_cases"):
+                 "friction_cases", "sweep"):
         assert name in barrel_ocp.__all__
         obj = getattr(barrel_ocp, name)
         assert callable(obj) and obj.__doc__ and len(obj.__doc__.strip()) > 40, name
@@ -191,7 +191,7 @@ def _run(args, capsys):
 
 
 @pytest.mark.parametrize("command", ["simulate", "identify", "tune", "bode", "friction-cases",
-                                     "make-valve-data"])
+                                     "sweep", "make-valve-data"])
 def test_every_command_has_version_and_quiet(command, capsys):
     code, out, err = _run([command, "--version"], capsys)
     assert code == 0 and out.strip() == f"barrel-ocp {barrel_ocp.__version__}"

@@ -103,6 +103,9 @@ def test_same_results_on_one_process_and_two_workers_model_built_once_a_worker(s
     x = [r["metrics"]["rms_mrad"] for r in res1.records]
     assert st["n"] == 4 and st["mean"] == pytest.approx(np.mean(x)) and st["max"] == max(x)
     assert st["p50"] == pytest.approx(np.median(x))
+    peak_mil = [r["metrics"]["peak_mil"] for r in res1.records]
+    for c in res1.summary["classes"].values():      # a class met by the peak is met by the RMS
+        assert c["peak"] == np.mean([p <= c["limit_mil"] for p in peak_mil]) and c["rms"] >= c["peak"]
 
 
 def test_interrupted_sweep_resumes_with_the_rest_and_ends_as_a_clean_run(serial, tmp_path):

@@ -67,7 +67,7 @@ AXES = {"speed_kmh": [40.0], "road": ["iso8608:C"], "road_seed": [None], "hull":
 DISTS = ("uniform", "normal", "lognormal")
 #: The metrics of a case that summary.json gives statistics of.
 METRICS = ("peak_mrad", "rms_mrad", "peak_mil", "rms_mil", "events")
-PERCENTILES = (5, 50, 95)
+PERCENTILES = (5, 50, 90, 95, 99)
 #: Pool restarts after a worker process died, before the cases still open are recorded
 #: with the error "worker died".
 MAX_RESTARTS = 3
@@ -445,7 +445,7 @@ def _one_line(s):
 
 
 def statistics(x) -> dict:
-    """{n, mean, std, min, max, p5, p50, p95} of the finite values of x."""
+    """{n, mean, std, min, max, p5, p50, p90, p95, p99} of the finite values of x."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     if not len(x):
@@ -453,6 +453,18 @@ def statistics(x) -> dict:
     out = {"n": int(len(x)), "mean": float(x.mean()), "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
            "min": float(x.min()), "max": float(x.max())}
     out.update({f"p{q}": float(np.percentile(x, q)) for q in PERCENTILES})
+    return out
+
+
+def class_fractions(records) -> dict:
+    """{class: {limit_mil, peak, rms}}: the fraction of the cases whose peak / RMS error
+    meets each stabiliser class of the thesis (STABILISER_CLASSES_MIL)."""
+    from ..config.thesis import STABILISER_CLASSES_MIL
+    out = {}
+    for name, lim in STABILISER_CLASSES_MIL.items():
+        out[name] = {"limit_mil": lim} | {
+            k: (float(np.mean([r["metrics"][f"{k}_mil"] <= lim for r in records])) if records else None)
+            for k in ("peak", "rms")}
     return out
 
 
@@ -471,8 +483,10 @@ def _summary(spec, records, total) -> dict:
             "duration_s": spec.duration_s, "seed": spec.seed,
             "axes": spec.axes, "spread": spec.spread,
             "metrics": {k: statistics([r["metrics"][k] for r in ok]) for k in METRICS},
+            "classes": class_fractions(ok),
             "by_speed_hull": {g: {k: statistics([r["metrics"][k] for r in rs])
-                                  for k in ("peak_mrad", "rms_mrad")} for g, rs in groups.items()}}
+                                  for k in ("peak_mrad", "rms_mrad")} | {"classes": class_fractions(rs)}
+                              for g, rs in groups.items()}}
 
 
 def read_results(path, spec_hash) -> dict:
