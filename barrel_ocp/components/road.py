@@ -273,8 +273,13 @@ class CsvRoad(RoadProfile):
     Distances must be strictly increasing. Non-uniform data are first resampled on a
     uniform grid (spacing = median data spacing, fitted to the span) by a not-a-knot cubic
     spline; uniform data are used as they are. The height is the interpolating quintic
-    B-spline of casadi (`interpolant(..., 'bspline')`, degree 5) through the uniform
-    samples, so y to y'''' are continuous and casadi AD differentiates it to any order.
+    quintic spline through the uniform samples (scipy `make_interp_spline`, k = 5), so the
+    height and its first four derivatives are continuous. In CasADi it is the spline's
+    piecewise polynomials: the interval index floor((s - s_0)/h) (zero derivative) looks
+    up the six coefficients of its interval (a linear interpolant read at integer points
+    only) and the polynomial in s - s_i carries the s-dependence, so casadi AD
+    differentiates it to any order (the system's Jacobians take seven and more
+    derivatives of the road; a casadi B-spline interpolant fails beyond its degree).
 
     Beyond the ends the height is held flat at the end values: the samples are padded with
     the end height over `PAD` spacings on each side (the spline's transient from the data
@@ -314,13 +319,24 @@ class CsvRoad(RoadProfile):
         values = np.concatenate([np.full(self.PAD, self.y_first), samples,
                                  np.full(self.PAD, self.y_last)])
         self._lo, self._hi = float(knots[0]), float(knots[-1])
-        name = "road_csv_" + "".join(c if c.isalnum() else "_" for c in os.path.basename(self.path))
-        self._spline = ca.interpolant(name, "bspline", [knots], values,
-                                      {"degree": [self.DEGREE]})
+        from scipy.interpolate import make_interp_spline
+        spline = make_interp_spline(knots, values, k=self.DEGREE)
+        # The polynomial of each grid interval [s_i, s_i+1) about s_i: coef[i, j] is the
+        # coefficient of (s - s_i)^(DEGREE - j) (its Taylor coefficients from the right).
+        coef = np.column_stack([spline(knots[:-1], nu=m) / math.factorial(m)
+                                for m in range(self.DEGREE, -1, -1)])
+        self._coef = coef
 
     def height(self, s):
-        return ca.if_else(s < self._lo, self.y_first,
-                          ca.if_else(s > self._hi, self.y_last, self._spline(s)))
+        h = self.spacing_m
+        i = ca.floor((s - self._lo) / h)
+        hit = ca.vertcat(*[i == k for k in range(self._coef.shape[0])])
+        c = ca.mtimes(ca.DM(self._coef.T), hit)                    # this interval's
+        ds = s - (self._lo + i * h)
+        y = c[0]
+        for j in range(1, self.DEGREE + 1):
+            y = y * ds + c[j]
+        return ca.if_else(s < self._lo, self.y_first, ca.if_else(s > self._hi, self.y_last, y))
 
     def describe(self):
         return (f"CSV road {self.path}: {self.rows} rows over "
@@ -330,17 +346,32 @@ class CsvRoad(RoadProfile):
         return {"kind": self.kind, "path": self.path, "rows": self.rows,
                 "distance_range_m": [self.s_first, self.s_last],
                 "resampled": self.resampled, "spacing_m": self.spacing_m,
-                "interpolant": f"casadi bspline degree {self.DEGREE}",
+                "interpolant": f"interpolating spline degree {self.DEGREE}",
                 "beyond_ends": "end height held"}
+
+
+#: Limits of a road CSV: rows (each costs about 7 operations per road evaluation) and the
+#: slope between rows (a hull pitch of asin(0.5) = 30 deg; beyond 1 the pitch is undefined).
+MAX_CSV_ROWS = 20000
+MAX_CSV_SLOPE = 0.5
 
 
 def _read_road_csv(path: str):
     if not os.path.isfile(path):
         raise InputError(f"{path}: road CSV file not found")
     distance, height = [], []
-    with open(path, newline="", encoding="utf-8") as handle:
-        rows = [(k, r) for k, r in enumerate(csv.reader(handle), start=1)
-                if r and any(c.strip() for c in r)]
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            rows = [(k, r) for k, r in enumerate(csv.reader(handle), start=1)
+                    if r and any(c.strip() for c in r)]
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a UTF-8 text file (byte {e.start}: "
+                         f"{e.object[e.start:e.start + 1]!r}); save the CSV as UTF-8") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read the road CSV ({e.strerror})") from None
+    if len(rows) > MAX_CSV_ROWS + 1:
+        raise InputError(f"{path}: {len(rows) - 1} data rows, at most {MAX_CSV_ROWS} allowed "
+                         "(the road's cost per evaluation grows with its rows; resample it)")
     if not rows:
         raise InputError(f"{path}: empty road CSV, expected header distance_m,height_m")
     line, header = rows[0]
@@ -363,6 +394,13 @@ def _read_road_csv(path: str):
         height.append(h)
     if len(distance) < 4:
         raise InputError(f"{path}: {len(distance)} data rows, at least 4 required")
+    slope = np.abs(np.diff(height) / np.diff(distance))
+    k = int(np.argmax(slope))
+    if slope[k] >= MAX_CSV_SLOPE:
+        raise InputError(f"{path}: rows {rows[k + 1][0]}-{rows[k + 2][0]}: the road rises "
+                         f"{height[k + 1] - height[k]:g} m over {distance[k + 1] - distance[k]:g} m "
+                         f"(slope {slope[k]:.3g}); allowed |slope| < {MAX_CSV_SLOPE:g} "
+                         "(heights and distances in metres)")
     return np.array(distance), np.array(height)
 
 
