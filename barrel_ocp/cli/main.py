@@ -11,11 +11,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import sys
+import threading
 
 from .. import __version__
-from ..errors import BarrelError
-from . import bode, friction_cases, identify, make_valve_data, simulate, tune
+from ..errors import BarrelError, interrupted, reset_interrupt, sigint_handler
+from . import bode, friction_cases, identify, make_valve_data, simulate, solver_output, tune
 
 __all__ = ["build_parser", "main", "entry_point"]
 
@@ -56,24 +58,50 @@ def build_parser():
 
 
 def main(argv=None) -> int:
-    """Run one sub-command; returns the exit code (errors go to stderr as one line)."""
+    """Run one sub-command; returns the exit code (errors go to stderr as one line).
+
+    SIGINT (Ctrl-C) ends any command with exit 130 and one line, however deep in a solver it
+    arrives (`errors.sigint_handler`: CasADi reports it as a RuntimeError, or not at all);
+    the outputs are written as one set at the end (`output.files.output_set`), so an
+    interrupted run writes none."""
     args = build_parser().parse_args(argv)
+    reset_interrupt()
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, sigint_handler) if main_thread else None
     try:
         with contextlib.ExitStack() as stack:
             if args.quiet:
                 devnull = stack.enter_context(open(os.devnull, "w"))
                 stack.enter_context(contextlib.redirect_stderr(devnull))
+            stack.enter_context(solver_output.collect(args.command))
             args.func(args)
     except BarrelError as e:
-        sys.stderr.write(f"barrel-ocp {args.command}: error: {e}\n")
+        if interrupted():
+            return _interrupted(args)
+        sys.stderr.write(f"barrel-ocp {args.command}: error: {_one_line(e)}\n")
         return e.exit_code
     except KeyboardInterrupt:
-        sys.stderr.write("barrel-ocp: interrupted\n")
-        return 130
+        return _interrupted(args)
     except BrokenPipeError:          # stdout closed early (e.g. piped into head)
         sys.stderr.close()
         return 0
+    except Exception as e:           # CasADi's report of an interrupt outside the integrator
+        if interrupted(e):
+            return _interrupted(args)
+        raise
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
     return 0
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split())
+
+
+def _interrupted(args) -> int:
+    sys.stderr.write(f"barrel-ocp {args.command}: interrupted; no outputs written\n")
+    return 130
 
 
 def entry_point():

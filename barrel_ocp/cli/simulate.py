@@ -43,8 +43,9 @@ def run(args):
     from ..jobs.simulate import simulate
     from ..output import files
     from ..output.figures.base import save
+    from . import solver_output
 
-    out = files.out_dir(args.out)
+    out = files.check_out(args.out)
     started = time.perf_counter()
     last = [started]
 
@@ -54,21 +55,33 @@ def run(args):
             last[0] = now
             sys.stderr.write(f"  simulated {t:6.2f} / {args.duration:g} s\n")
 
-    res = simulate(args.speed, args.duration, model=args.model, road=args.road, hull=args.hull,
-                   dff=args.dff, compare_dff=args.compare_dff, dither=not args.no_dither,
-                   gains=args.gains, settle_s=args.settle, peak_hull_rate=args.peak_hull_rate,
-                   progress=progress)
-    files.write_json(out / "summary.json", res.summary)
+    with solver_output.collect("simulate") as solver_warnings:
+        res = simulate(args.speed, args.duration, model=args.model, road=args.road,
+                       hull=args.hull, dff=args.dff, compare_dff=args.compare_dff,
+                       dither=not args.no_dither, gains=args.gains, settle_s=args.settle,
+                       peak_hull_rate=args.peak_hull_rate, progress=progress)
+    res.summary["warnings"] = res.summary.get("warnings", []) + solver_warnings
     cols = res.timeseries()
-    files.write_csv(out / "timeseries.csv", cols)
-    files.write_mat(out / "timeseries.mat", cols)
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out / f"{name}.png")
+    figs = {} if args.no_plots else res.plot()
+    with files.output_set(out) as d:
+        files.write_json(d / "summary.json", res.summary)
+        files.write_csv(d / "timeseries.csv", cols)
+        files.write_mat(d / "timeseries.mat", cols)
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
     m = res.summary["metrics"]
+    cav = res.summary["pressures"]
+    if cav["below_threshold_s"] > 0:
+        sys.stderr.write(f"barrel-ocp simulate: warning: a chamber pressure fell below the "
+                         f"cavitation threshold {cav['threshold_bar']:g} bar gauge for "
+                         f"{cav['below_threshold_s']:.3g} s (min p_a {cav['p_a_min_bar']:.3g}, "
+                         f"p_b {cav['p_b_min_bar']:.3g} bar gauge): the fluid model is outside "
+                         "its range there\n")
     if args.json:
         print(files.dumps(res.summary))
     else:
         sys.stderr.write(f"peak error {m['peak_mrad']:.4g} mrad ({m['peak_mil']:.3g} mil), RMS "
                          f"{m['rms_mrad']:.4g} mrad; {res.summary['events']['count']} events; "
+                         f"p_a {cav['p_a_min_bar']:.3g}..{cav['p_a_max_bar']:.3g} bar, p_b "
+                         f"{cav['p_b_min_bar']:.3g}..{cav['p_b_max_bar']:.3g} bar gauge; "
                          f"integration {res.summary['wall_s']:.2f} s; wrote {out}/\n")

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..errors import ChatteringError, InputError, NumericalError
+from ..errors import ChatteringError, InputError, NumericalError, interrupted
 from .assembly import System
 from .fragment import time as tsym
 
@@ -491,12 +491,17 @@ class _Run:
     # ---- integration primitives ----------------------------------------------------------
     def _call(self, F, what, t, **kw):
         try:
-            return self.hi.call(F, **kw)
+            out = self.hi.call(F, **kw)
         except RuntimeError as e:
+            if interrupted(e):           # SIGINT inside CVODES: not a failed integration
+                raise KeyboardInterrupt from None
             msg = str(e).splitlines()[-1][:160]
             raise NumericalError(f"CVODES failed {what} near t = {t:.6f} s in mode "
                                  f"{self.hi.system.mode_names(self.mode)}: {msg}; try a tighter "
                                  "rtol, a smaller dt, or check the parameters") from None
+        if interrupted():                # SIGINT that CasADi caught and did not report
+            raise KeyboardInterrupt
+        return out
 
     def part(self, fn, ta, xa, tb, ua, Sa=None):
         """Integrate from (ta, xa) to tb with input ua held; returns xb (and Sb)."""

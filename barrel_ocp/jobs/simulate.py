@@ -15,6 +15,8 @@ import numpy as np
 
 from ..analysis import metrics
 from ..components.road import sine_amplitude_for_peak_hull_rate
+from ..components.valve import P_ATM
+from ..config.model_file import convert
 from ..config.gains import gains_of, read_gains
 from ..errors import InputError
 from ..systems.elevation_axis import ElevationAxis
@@ -129,6 +131,7 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "dff": axis.dff if axis.values["controller.k_dff"] != 0 else "none",
         "metrics": metrics.stabilization(res.t, _error(res), settle),
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
+        "pressures": chamber_pressures(res, cavitation_threshold(axis)),
         "k_s_mm_per_rad_s": axis.values["controller.k_s"] * 1e3,
         "gains": gains_of(axis), "build_s": build_s, "wall_s": wall_s,
         "solver": {"dt_s": axis.dt, **{k: v for k, v in res.stats.items() if k != "wall_s"}},
@@ -140,6 +143,40 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         summary["metrics_no_dff"] = metrics.stabilization(r0.t, _error(r0), settle)
         out.result_no_dff = r0
     return out
+
+
+#: Default cavitation threshold [Pa gauge] when the model file's options give none.
+CAVITATION_THRESHOLD_PA = -0.9e5
+
+
+def cavitation_threshold(axis) -> float:
+    """The model file's `options.cavitation_threshold` ({ value, unit = "bar" | "Pa",
+    source }) [Pa gauge], or `CAVITATION_THRESHOLD_PA`."""
+    spec = axis.options.get("cavitation_threshold")
+    if spec is None:
+        return CAVITATION_THRESHOLD_PA
+    where = f"{axis.model.path}: options.cavitation_threshold"
+    if not isinstance(spec, dict) or "value" not in spec or "unit" not in spec:
+        raise InputError(f"{where} must be {{ value = ..., unit = \"bar\", source = \"...\" }}")
+    p = convert(spec["value"], spec["unit"], "Pa", where)
+    if not -P_ATM < p < 0:
+        raise InputError(f"{where} = {p:g} Pa gauge is outside (-{P_ATM:g}, 0) Pa: "
+                         "between absolute zero and atmospheric")
+    return p
+
+
+def chamber_pressures(res, threshold_pa) -> dict:
+    """Min and max of the chamber pressures p_a, p_b [bar gauge] on the output grid and the
+    time [s] either spends below `threshold_pa` [Pa gauge] (a sample below it counts its
+    grid interval)."""
+    pa, pb = res.value("cylinder.p_a"), res.value("cylinder.p_b")
+    below = np.minimum(pa, pb) < threshold_pa
+    dt = np.diff(res.t)
+    t_below = float(np.sum(dt[below[:-1] | below[1:]])) if len(dt) else 0.0
+    return {"p_a_min_bar": float(pa.min()) / 1e5, "p_a_max_bar": float(pa.max()) / 1e5,
+            "p_b_min_bar": float(pb.min()) / 1e5, "p_b_max_bar": float(pb.max()) / 1e5,
+            "threshold_bar": threshold_pa / 1e5, "below_threshold_s": t_below,
+            "atmospheric_Pa": P_ATM}
 
 
 def timeseries(res) -> dict:

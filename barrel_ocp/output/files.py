@@ -1,9 +1,21 @@
 """Writing results: JSON summaries, CSV and MAT time series. Nothing is overwritten
-silently outside the output directory the user names."""
+silently outside the output directory the user names.
+
+A command's outputs are one set: `check_out` tests --out before any work (creating
+nothing), and `output_set` writes the set into a temporary directory beside --out and
+renames it into place, so a reader sees the old set or the new set, never a mix, and a
+failed or interrupted run leaves nothing behind."""
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
+import os
+import shutil
+import signal
+import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +24,110 @@ import scipy.io
 from ..errors import InputError
 
 
+#: File types an existing --out directory may hold to be replaced by a new set (what the
+#: commands write); anything else there (sub-directories, other files) is refused.
+OUTPUT_SUFFIXES = (".json", ".csv", ".mat", ".png", ".toml", ".txt")
+
+
+def check_out(path, what="--out") -> Path:
+    """`path` as an output directory to (re)place, checked and created nothing: not empty,
+    not an existing file, an existing directory holding only a previous output set (files
+    of `OUTPUT_SUFFIXES`), and its nearest existing parent a writable directory."""
+    if str(path).strip() == "":
+        raise InputError(f"{what} is empty; name an output directory")
+    p = Path(path)
+    if p.exists() or p.is_symlink():
+        if not p.is_dir() or p.is_symlink():
+            raise InputError(f"{what} {p} exists and is not a directory")
+        if p.resolve() == Path.cwd().resolve():
+            raise InputError(f"{what} {p} is the current directory; name a sub-directory")
+        foreign = sorted(e.name for e in p.iterdir()
+                         if not (e.is_file() and not e.is_symlink()
+                                 and e.suffix.lower() in OUTPUT_SUFFIXES))
+        if foreign:
+            raise InputError(f"{what} {p} holds {', '.join(foreign[:3])}"
+                             f"{' ...' if len(foreign) > 3 else ''}, which barrel-ocp does not "
+                             "write; it replaces the whole directory: name a new or empty one")
+    parent = p.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{what} {p}: cannot write in {parent} (not a writable directory)")
+    return p
+
+
+@contextlib.contextmanager
+def output_set(path, what="--out"):
+    """Context manager yielding a temporary directory beside `path` to write a run's
+    files into; on success it replaces `path` (SIGINT held off during the two renames),
+    on any error or interrupt it is removed and `path` left as it was. Write errors
+    (read-only or full disk) become InputError naming the directory."""
+    p = check_out(path, what)
+    parent = p.absolute().parent
+    made = []                                    # parents created here, removed on failure
+    for d in reversed([parent, *parent.parents]):
+        if not d.exists():
+            try:
+                d.mkdir()
+            except OSError as e:
+                _remove_dirs(made)
+                raise InputError(f"{what} {p}: cannot create {d} ({e.strerror})") from None
+            made.append(d)
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{p.name}.", suffix=".new", dir=parent))
+        os.chmod(tmp, 0o777 & ~_umask())
+    except OSError as e:
+        _remove_dirs(made)
+        raise InputError(f"{what} {p}: cannot write in {parent} ({e.strerror})") from None
+    try:
+        try:
+            yield tmp
+        except OSError as e:
+            raise InputError(f"{what} {p}: cannot write {e.filename or tmp} "
+                             f"({e.strerror})") from None
+        with _sigint_held():
+            old = None
+            if p.exists():
+                old = parent / f".{p.name}.{tmp.name.rsplit('.', 2)[-2]}.old"
+                os.rename(p, old)
+            os.rename(tmp, p)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        _remove_dirs(made)
+        raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _remove_dirs(made):
+    for d in reversed(made):
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """SIGINT blocked (delivered after the block) in the main thread, so the swap of the
+    old output set for the new one is not cut between its two renames."""
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        if main:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def out_dir(path) -> Path:
+    """`path` as an output directory, created now (for scripts; the commands use
+    `output_set`)."""
     p = Path(path)
     if p.exists() and not p.is_dir():
         raise InputError(f"--out {p} exists and is not a directory")
@@ -67,7 +182,33 @@ def write_mat(path, columns: dict):
         if not key[0].isalpha():
             key = "v_" + key
         safe[key] = np.asarray(v) if np.asarray(v).dtype.kind not in "US" else np.asarray(v, dtype=object)
-    scipy.io.savemat(path, safe, do_compression=True)
+    _savemat(path, safe)
+
+
+#: The MAT files' 116-byte header text: fixed, so identical runs write identical files
+#: (scipy's default carries the time of writing).
+MAT_HEADER = "MATLAB 5.0 MAT-file, written by barrel-ocp"
+
+
+def _savemat(path, variables):
+    """scipy.io.savemat (v5, compressed) with the fixed header text `MAT_HEADER` (the
+    header's first 116 bytes; the rest of the file is deterministic), written to a
+    temporary file beside `path` and renamed onto it."""
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, variables, do_compression=True)
+    data = bytearray(buf.getvalue())
+    data[:116] = MAT_HEADER.encode("ascii").ljust(116)
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.absolute().parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def mat_path(path, what: str = "--export") -> Path:
@@ -87,7 +228,7 @@ def write_mat_variables(path, variables: dict, what: str = "--export") -> Path:
     as char arrays, object arrays of str as cell arrays); an existing file is replaced."""
     p = mat_path(path, what)
     try:
-        scipy.io.savemat(p, variables, do_compression=True)
+        _savemat(p, variables)
     except OSError as e:
         raise InputError(f"{what} {p}: cannot write ({e.strerror})") from None
     return p
