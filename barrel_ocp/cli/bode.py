@@ -64,7 +64,7 @@ def run(args):
         raise InputError(f"--pole {args.pole} rad/s must be a positive number")
     freqs = _freqs(args.freqs) if args.freqs is not None else None
     export = files.mat_path(args.export) if args.export is not None else None
-    out = files.out_dir(args.out)
+    out = files.check_out(args.out)
     t0 = time.perf_counter()
 
     def progress(which, f, r):
@@ -75,12 +75,13 @@ def run(args):
     res = bode(args.model, method=args.method, pole_rad_s=args.pole, freqs_hz=freqs,
                progress=progress)
     summary = res.summary
-    files.write_json(out / "summary.json", summary)
-    if export is not None:
-        files.write_mat_variables(export, res.export_variables())
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out / f"{name}.png")
+    figs = {} if args.no_plots else res.plot()
+    with files.output_set(out) as d:
+        files.write_json(d / "summary.json", summary)
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
+        if export is not None:
+            files.write_mat_variables(export, res.export_variables())
     if args.json:
         print(files.dumps(summary))
     else:

@@ -35,14 +35,15 @@ def run(args):
     if args.duration is not None and not args.duration > 0:
         from ..errors import InputError
         raise InputError(f"--duration {args.duration} must be > 0 s")
-    out = files.out_dir(args.out)
+    out = files.check_out(args.out)
     res = friction_cases(args.model, args.duration, progress)
-    for i in range(len(res.cases)):
-        files.write_csv(out / f"case{i + 1:02d}.csv", res.timeseries(i))
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out / f"{name}.png")
-    files.write_json(out / "summary.json", res.summary)
+    figs = {} if args.no_plots else res.plot()
+    with files.output_set(out) as d:
+        for i in range(len(res.cases)):
+            files.write_csv(d / f"case{i + 1:02d}.csv", res.timeseries(i))
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
+        files.write_json(d / "summary.json", res.summary)
     if args.json:
         print(files.dumps(res.summary))
     else:

@@ -2,6 +2,7 @@
 `barrel_ocp.identify`, write)."""
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -29,8 +30,14 @@ def run(args):
             raise InputError(f"--write-model {wm} is the model file itself; name a copy")
         if wm.exists() and wm.is_dir():
             raise InputError(f"--write-model {wm} is a directory; name a .toml file")
-    if Path(args.out).exists() and not Path(args.out).is_dir():
-        raise InputError(f"--out {args.out} exists and is not a directory")
+        if wm.suffix.lower() != ".toml":
+            raise InputError(f"--write-model {wm}: the file name must end in .toml")
+        if wm.exists() and not args.overwrite:
+            raise InputError(f"--write-model {wm} exists; refusing to overwrite it "
+                             "(pass --overwrite)")
+        if not wm.absolute().parent.is_dir():
+            raise InputError(f"--write-model {wm}: directory {wm.absolute().parent} does not exist")
+    out = files.check_out(args.out)
 
     kw = {"grid": grid} if grid is not None else {}
     res = identify(args.data, windows=args.windows, window_s=args.window_s,
@@ -40,14 +47,21 @@ def run(args):
                    weights=args.weights, progress=lambda m: _say(f"barrel-ocp identify: {m}"),
                    **kw)
     summary = res.summary
-    out_dir = files.out_dir(args.out)      # created only once there is something to write
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out_dir / f"{name}.png")
-    files.write_json(out_dir / "summary.json", summary)
+    figs = {} if args.no_plots else res.plot()
+    with files.output_set(out) as d:
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
+        files.write_json(d / "summary.json", summary)
+        if args.write_model:
+            part = wm.with_name(f".{wm.name}.part")     # beside it: the rename is atomic
+            try:
+                write_toml(part, res.model_file_data())
+                os.replace(part, wm)
+            finally:
+                part.unlink(missing_ok=True)
+    out_dir = out
 
     if args.write_model:
-        write_toml(args.write_model, res.model_file_data())
         _say(f"barrel-ocp identify: wrote {args.write_model} (valve.K = {summary['K']:.6g} 1/s, "
              f"valve.T = {summary['T']:.6g} s)")
 
@@ -111,6 +125,7 @@ def register(sub):
                    help="model file whose [parameters.valve] is used (default: shipped elevation_axis)")
     p.add_argument("--write-model", default=None, metavar="FILE",
                    help="write a copy of the model file with the identified valve.K and valve.T")
+    p.add_argument("--overwrite", action="store_true", help="let --write-model replace an existing file")
     p.add_argument("--out", default="out/identify", help="output directory (default out/identify)")
     p.add_argument("--json", action="store_true", help="print the summary JSON on stdout, nothing else")
     p.set_defaults(func=run)

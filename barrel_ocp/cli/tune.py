@@ -38,7 +38,7 @@ def run(args):
     from ..output import files as io
     from ..output.figures.base import save
 
-    out = io.out_dir(args.out)
+    out = io.check_out(args.out)
     free = [k.strip() for k in args.free.split(",") if k.strip()] if args.free else None
     if args.free is not None and not free:
         raise InputError("--free needs at least one gain name")
@@ -52,15 +52,16 @@ def run(args):
     res = tune(args.model, args.objective, start, free, args.max_iter, say, args.workers,
                not args.no_gradient_check)
     res.wall_s = wall = time.perf_counter() - t0
-    write_toml(out / "gains.toml", {"meta": {"source": "barrel-ocp tune", "model": args.model,
-                                             "objective_initial": res.objective_initial,
-                                             "objective_final": res.objective_final},
-                                    "gains": res.gains})
     summary = res.summary
-    io.write_json(out / "summary.json", summary)
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out / f"{name}.png")
+    figs = {} if args.no_plots else res.plot()
+    with io.output_set(out) as d:
+        write_toml(d / "gains.toml", {"meta": {"source": "barrel-ocp tune", "model": args.model,
+                                               "objective_initial": res.objective_initial,
+                                               "objective_final": res.objective_final},
+                                      "gains": res.gains})
+        io.write_json(d / "summary.json", summary)
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
     if args.json:
         print(io.dumps(summary))
     else:

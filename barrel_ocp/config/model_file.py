@@ -11,6 +11,7 @@ belong to the system that reads them.
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -20,6 +21,79 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+
+#: Units that mean "dimensionless"; a parameter declared with one of them may omit `unit`.
+DIMENSIONLESS = ("", "1", "-")
+
+#: What a file may hold besides [parameters] and [nominal]: {table: {key: kind}}, kind
+#: "num" (a finite number, with (lo, hi) as "num:lo:hi"), "str", "bool", "list",
+#: "entry" ({ value, unit, source }), a dict (a sub-table) or a one-element list [dict]
+#: (an array of tables). Names outside it are refused, naming the nearest valid one.
+#: Values of the tune and friction-case tables are checked where they are read.
+_CASE = {"name": "str", "speed_kmh": "num", "duration_s": "num", "peak_hull_rate": "num",
+         "weight": "num"}
+SCHEMA = {
+    "model": {"name": "str", "description": "str"},
+    "options": {"road": "str", "hull": "str", "dff": "str", "dff_pole_rad_s": "num:1e-3:1e7",
+                "settle_s": "num:0:1e4", "dt_s": "num:1e-6:0.1", "rtol": "num:1e-14:0.1",
+                "atol": "num:1e-16:1", "cavitation_threshold": "entry"},
+    "tune": {"free": "list", "dither": "bool", "rtol": "num", "atol": "num", "ks_rho": "num",
+             "peak_weight": "num", "friction_ff_start": "str",
+             "constraints": {"overshoot_max": "num", "min_damping": "num", "spool_limit": "bool"},
+             "step": {"height_rad": "num", "time_s": "num", "rise_s": "num",
+                      "duration_s": "num", "weight": "num"},
+             "bounds": "table", "cases": [_CASE]},
+    "run": {"duration_s": "num:1e-3:1e5", "dt_s": "num:1e-6:1"},
+    "cases": [{"A_T": "num", "f_T": "num", "A_D": "num", "f_D": "num", "source": "str",
+               "name": "str"}],
+    "gains": "table", "meta": "table",
+}
+
+
+def nearest(name, choices) -> str:
+    """'; did you mean X?' for the closest of `choices` to `name`, or the list of them."""
+    close = difflib.get_close_matches(str(name), list(choices), n=1, cutoff=0.5)
+    if close:
+        return f"; did you mean {close[0]!r}?"
+    return f"; allowed: {', '.join(choices)}" if choices else ""
+
+
+def _check_tables(path, data, schema, where=""):
+    """Refuse names and values in `data` that `schema` does not allow (see SCHEMA)."""
+    for k, v in data.items():
+        name = f"{where}{k}"
+        if k not in schema:
+            kind = "table" if isinstance(v, dict) else "key"
+            raise InputError(f"{path}: unknown {kind} {name!r}"
+                             f"{nearest(k, list(schema))}")
+        kind = schema[k]
+        if isinstance(kind, dict):
+            if not isinstance(v, dict):
+                raise InputError(f"{path}: {name} must be a table")
+            _check_tables(path, v, kind, name + ".")
+        elif isinstance(kind, list):
+            if not isinstance(v, list) or not all(isinstance(x, dict) for x in v):
+                raise InputError(f"{path}: {name} must be an array of tables [[{name}]]")
+            for i, x in enumerate(v):
+                _check_tables(path, x, kind[0], f"{name}[{i}].")
+        elif kind == "table":
+            if not isinstance(v, dict):
+                raise InputError(f"{path}: {name} must be a table")
+        elif kind == "str" and not isinstance(v, str):
+            raise InputError(f"{path}: {name} = {v!r} must be a string")
+        elif kind == "bool" and not isinstance(v, bool):
+            raise InputError(f"{path}: {name} = {v!r} must be true or false")
+        elif kind == "list" and not isinstance(v, list):
+            raise InputError(f"{path}: {name} = {v!r} must be a list")
+        elif kind == "entry" and not (isinstance(v, dict) and "value" in v):
+            raise InputError(f"{path}: {name} must be {{ value = ..., unit = \"...\", "
+                             "source = \"...\" }")
+        elif kind.startswith("num"):
+            convert(v, "", "", f"{path}: {name}")
+            lo, hi = (float(x) for x in kind.split(":")[1:]) if ":" in kind else (-math.inf, math.inf)
+            if not lo <= v <= hi:
+                raise InputError(f"{path}: {name} = {v!r} is outside [{lo:g}, {hi:g}]")
+
 
 # (file unit, declared unit) -> factor.
 _CONVERT = {
@@ -46,19 +120,40 @@ class ModelFile:
     def section(self, key, default=None):
         return self.data.get(key, {} if default is None else default)
 
-    def values_for(self, system) -> dict:
-        """{full name: SI value} for the parameters `system` declares; unknown names in the
-        file are refused, and units converted."""
-        out, unknown = {}, []
+    def values_for(self, system, computed=()) -> dict:
+        """{full name: SI value} for the parameters `system` declares, checked: unknown
+        names refused (naming the nearest declared one), a unit required wherever the
+        parameter has a dimension, units converted, each value within the parameter's
+        declared bounds, and every parameter without a default given (except those in
+        `computed`, which the system derives)."""
+        if not self.params:
+            raise InputError(f"{self.path}: no [parameters.<fragment>] tables (this model's "
+                             f"parameters: {', '.join(system.param_names[:6])}, ...)")
+        out = {}
         for full, (value, unit) in self.params.items():
             v = system.var_by_name.get(full)
             if v is None or v.kind != "parameter":
-                unknown.append(full)
-                continue
-            out[full] = convert(value, unit, v.unit, f"{self.path}: {full}")
-        if unknown:
-            raise InputError(f"{self.path}: unknown parameter(s) {', '.join(sorted(unknown))} "
-                             f"(this model has: {', '.join(system.param_names)})")
+                raise InputError(f"{self.path}: unknown parameter {full!r}"
+                                 f"{nearest(full, system.param_names)}")
+            where = f"{self.path}: {full}"
+            if unit is None and v.unit not in DIMENSIONLESS:
+                raise InputError(f"{where} has no unit; write {{ value = {value!r}, unit = "
+                                 f"\"{v.unit}\", ... }} (or a unit that converts to {v.unit})")
+            x = convert(value, unit or "", v.unit, where)
+            lo, hi = v.bounds
+            if not lo <= x <= hi:
+                raise InputError(f"{where} = {value!r} {unit or ''} is outside its allowed "
+                                 f"range [{lo:g}, {hi:g}] {v.unit}".replace("  ", " "))
+            out[full] = x
+        missing = [n for n in system.param_names
+                   if n not in out and n not in computed and system.var_by_name[n].default is None
+                   and system.var_by_name[n].default_from is None]
+        if missing:
+            first = system.var_by_name[missing[0]]
+            table, _, key = missing[0].rpartition(".")
+            raise InputError(f"{self.path}: no value for parameter(s) {', '.join(missing)} "
+                             f"(e.g. [parameters.{table}] {key} = {{ value = ..., unit = "
+                             f"\"{first.unit}\", source = \"...\" }})")
         return out
 
     def nominals_for(self, system) -> dict:
@@ -90,7 +185,7 @@ def convert(value, unit: str, to_unit: str, where: str) -> float:
         raise InputError(f"{where}: value {value!r} is not a number")
     if not math.isfinite(value):
         raise InputError(f"{where}: value {value!r} is not finite")
-    if unit in ("", to_unit) or unit is None:
+    if unit is None or unit == to_unit or (unit in DIMENSIONLESS and to_unit in DIMENSIONLESS):
         return float(value)
     f = _CONVERT.get((unit, to_unit))
     if f is None:
@@ -122,6 +217,10 @@ def load_model(path) -> ModelFile:
     except UnicodeDecodeError:
         raise InputError(f"{p}: not a text (UTF-8 TOML) file") from None
     mf = ModelFile(str(p), data)
+    if not data:
+        raise InputError(f"{p}: empty model file (expected [parameters.<fragment>] tables)")
+    _check_tables(p, {k: v for k, v in data.items() if k not in ("parameters", "nominal")},
+                  {**SCHEMA, "parameters": "table", "nominal": "table"})
     _collect(mf, data.get("parameters", {}), "", mf.params, "parameters")
     _collect(mf, data.get("nominal", {}), "", mf.nominals, "nominal")
     return mf
@@ -139,7 +238,10 @@ def _collect(mf, table, prefix, into, section):
             extra = set(v) - {"value", "unit", "source", "doc", "note"}
             if extra:
                 raise InputError(f"{mf.path}: {what} {full} has unknown keys {sorted(extra)}")
-            into[full] = (v["value"], v.get("unit", ""))
+            unit = v.get("unit")
+            if unit is not None and not isinstance(unit, str):
+                raise InputError(f"{mf.path}: {what} {full}: unit = {unit!r} must be a string")
+            into[full] = (v["value"], unit)
             mf.sources[full] = v.get("source", "")
             convert(v["value"], "", "", f"{mf.path}: {what} {full}")   # a number?
         elif isinstance(v, dict):

@@ -154,7 +154,7 @@ class ElevationAxis:
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
             raise InputError(f"{self.model.path}: [nominal]: {e}") from None
-        vals = self.model.values_for(self.system)
+        vals = self.model.values_for(self.system, computed=("controller.k_s",))
         vals.update(sine_vals)
         vals.update(overrides or {})
         if not dither:
@@ -181,7 +181,7 @@ class ElevationAxis:
         """Physical checks beyond the per-parameter bounds, with names and ranges."""
         where = self.model.path
         for name in ("cylinder.beta", "cylinder.A_a", "cylinder.A_b", "cylinder.L_s",
-                     "barrel.J", "valve.p_s"):
+                     "barrel.J", "valve.p_s", "valve.Cd", "valve.w"):
             if not v[name] > 0:
                 raise InputError(f"{where}: {name} = {v[name]!r} must be > 0")
         for name in ("cylinder.dd", "joint.T_c", "joint.b", "unbalance.m_b"):
