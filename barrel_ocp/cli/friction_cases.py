@@ -2,6 +2,7 @@
 `barrel_ocp.jobs.friction_cases`, write)."""
 from __future__ import annotations
 
+import math
 import sys
 
 
@@ -32,9 +33,17 @@ def run(args):
                          f"{row['stuck_fraction']:.0%} ({wall_s:.2f} s)\n")
         sys.stderr.flush()
 
-    if args.duration is not None and not args.duration > 0:
-        from ..errors import InputError
-        raise InputError(f"--duration {args.duration} must be > 0 s")
+    from ..config.model_file import load_model
+    from ..errors import InputError
+    from ..jobs.simulate import MAX_SAMPLES
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise InputError(f"--duration {args.duration} must be a positive number of seconds")
+    mf = load_model(args.model)
+    dt = float(mf.section("run").get("dt_s", 1e-3))
+    if args.duration is not None and args.duration / dt > MAX_SAMPLES:
+        raise InputError(f"--duration {args.duration:g} s is {args.duration / dt:.3g} output "
+                         f"samples per case at dt_s = {dt:g} s; at most {MAX_SAMPLES:.0e} "
+                         f"(--duration <= {MAX_SAMPLES * dt:g} s)")
     out = files.check_out(args.out)
     res = friction_cases(args.model, args.duration, progress)
     figs = {} if args.no_plots else res.plot()

@@ -19,6 +19,8 @@ def run(args):
         raise InputError(f"--out {out} exists; refusing to overwrite it (pass --overwrite)")
     if out.exists() and out.is_dir():
         raise InputError(f"--out {out} is a directory")
+    if not 0 <= args.seed < 2 ** 32:
+        raise InputError(f"--seed {args.seed} is outside [0, {2 ** 32 - 1}]")
     datak, desc = make_valve_data(args.seed)
     p = write_datak(out, datak, overwrite=args.overwrite)
     if args.json:

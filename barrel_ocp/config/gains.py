@@ -23,6 +23,11 @@ def read_gains(path) -> dict:
     mf = load_model(path) if Path(path).is_file() else None
     if mf is None:
         raise InputError(f"gains file {path} not found")
+    extra = sorted(set(mf.data) - {"gains", "meta"})
+    if extra:
+        from .model_file import nearest
+        raise InputError(f"{path}: a gains file holds [gains] (and [meta]) only, not "
+                         f"[{extra[0]}]{nearest(extra[0], ['gains', 'meta'])}")
     g = mf.data.get("gains")
     if not isinstance(g, dict) or not g:
         raise InputError(f"{path}: no [gains] table (keys: {', '.join(GAINS)})")

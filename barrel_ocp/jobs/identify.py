@@ -142,13 +142,11 @@ def parse_start(start):
 
 def grid_axes(grid=THESIS_GRID, max_points: int = 100000):
     """The grid's K and T values, MATLAB-style min:step:max (end included within 1e-9)."""
-    axes = []
-    for lo, step, hi in grid:
-        n = int(math.floor((hi - lo) / step + 1e-9)) + 1
-        axes.append(np.round(lo + step * np.arange(n), 12))
-    if axes[0].size * axes[1].size > max_points:
-        raise InputError(f"grid of {axes[0].size} x {axes[1].size} points is larger than "
+    counts = [math.floor((hi - lo) / step + 1e-9) + 1 for lo, step, hi in grid]
+    if counts[0] * counts[1] > max_points:       # checked before anything is allocated
+        raise InputError(f"--grid of {counts[0]:.4g} x {counts[1]:.4g} points is larger than "
                          f"{max_points}; use a coarser --grid")
+    axes = [np.round(lo + step * np.arange(n), 12) for (lo, step, hi), n in zip(grid, counts)]
     return axes[0], axes[1]
 
 

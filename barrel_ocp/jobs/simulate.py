@@ -7,6 +7,7 @@ Figs. 50-59).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,9 @@ from ..systems.elevation_axis import ElevationAxis
 from .result import dataframe
 
 __all__ = ["SERIES", "SimulateResult", "simulate", "road_overrides"]
+
+#: Most output samples (duration / dt_s) of one run: about 100 MB of states and series.
+MAX_SAMPLES = 1e6
 
 #: Time series of a run: {column: model variable}.
 SERIES = {"theta_rad": "barrel.flange.phi", "theta_r_rad": "joint.theta_r",
@@ -79,8 +83,9 @@ class SimulateResult:
 def road_overrides(axis, speed_kmh, peak_hull_rate=None) -> dict:
     """Road parameters of a run at `speed_kmh` [km/h] (and, on the sine road, the
     amplitude giving the peak hull rate `peak_hull_rate` [rad/s])."""
-    if not (0 < speed_kmh <= 100):
-        raise InputError(f"--speed {speed_kmh} km/h is outside (0, 100]")
+    lo, hi = (3.6 * b for b in axis.system.var_by_name["road.speed"].bounds)
+    if not (lo <= speed_kmh <= hi):
+        raise InputError(f"--speed {speed_kmh:g} km/h is outside [{lo:g}, {hi:g}] km/h")
     ov = {"road.speed": speed_kmh / 3.6}
     if peak_hull_rate is not None:
         if axis.profile is not None:
@@ -107,19 +112,34 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     progress(t): called as the run advances; axis: an ElevationAxis to reuse (then model,
     road, hull, dff, dither and gains are its own).
     """
-    if not duration > 0:
-        raise InputError(f"--duration {duration} s must be > 0")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise InputError(f"--duration {duration} s must be a positive number")
+    if road is not None and not str(road).strip():
+        raise InputError("--road is empty; allowed: sine | bump | iso8608:CLASS[:SEED] | csv:FILE")
+    gains_file = None
     if isinstance(gains, (str, Path)):
-        gains = read_gains(gains)
+        gains_file, gains = gains, read_gains(gains)
     t0 = time.perf_counter()
-    if axis is None:
+    built = axis is None
+    if built:
         axis = ElevationAxis(model, road=road, hull=hull, dff=dff, dither=dither,
                              overrides=gains)
-        axis.integrator.compile([axis.system.initial_mode])
+    n_samples = duration / axis.dt
+    if n_samples > MAX_SAMPLES:
+        raise InputError(f"--duration {duration:g} s is {n_samples:.3g} output samples at dt_s = "
+                         f"{axis.dt:g} s; at most {MAX_SAMPLES:.0e} (--duration <= "
+                         f"{MAX_SAMPLES * axis.dt:g} s)")
+    for k, v in (gains or {}).items():        # named against the gains file, not the model
+        lo, hi = axis.system.var_by_name[k].bounds
+        if not lo <= v <= hi:
+            raise InputError(f"{gains_file or 'gains'}: {k.split('.', 1)[1]} = {v!r} is outside "
+                             f"its allowed range [{lo:g}, {hi:g}] {axis.system.var_by_name[k].unit}")
     settle = axis.settle_s if settle_s is None else float(settle_s)
     if not 0 <= settle < duration:
         raise InputError(f"--settle {settle} s must be in [0, duration = {duration} s)")
     ov = road_overrides(axis, speed_kmh, peak_hull_rate)
+    if built:
+        axis.integrator.compile([axis.system.initial_mode])
     build_s = time.perf_counter() - t0
     t1 = time.perf_counter()
     res = axis.run(duration, ov, progress=progress)
