@@ -21,7 +21,7 @@ from ..config.model_file import ModelFile, load_model, with_values
 from ..config.thesis import THESIS_GRID
 from ..data.record import EXAMPLE, ValveRecord, is_synthetic, load_datak
 from ..data.windows import Window, auto_windows, thesis_windows
-from ..errors import InputError
+from ..errors import InputError, NumericalError
 from ..systems.valve_rig import valve_values
 from .result import dataframe
 
@@ -150,6 +150,26 @@ def grid_axes(grid=THESIS_GRID, max_points: int = 100000):
     return axes[0], axes[1]
 
 
+#: Fraction of the position's variation about each window's mean that a fit must explain
+#: (1 - SSE / SS about the mean, over the fit windows); below it the fit is no better than
+#: a constant position and is refused.
+MIN_EXPLAINED = 0.5
+
+
+def explained_fraction(ident, r, idx) -> float:
+    """1 - sum of squared residuals `r` / sum of squares of the measured positions about
+    each window's mean, over the windows `idx` (1: a perfect fit; <= 0: no better than a
+    constant; -inf for a constant record)."""
+    idx = list(idx)
+    mask = ident.mask[:, idx]
+    meas = np.where(mask, ident.meas[:, idx], np.nan)
+    about_mean = np.nansum((meas - np.nanmean(meas, axis=0)) ** 2)
+    sse = float(np.sum(np.where(mask, r[:, idx], 0.0) ** 2))
+    if not about_mean > 0:
+        return -math.inf
+    return 1.0 - sse / about_mean
+
+
 def load_windows(record: ValveRecord, windows: str = "auto", window_s: float = 1.0):
     """The record's windows ('auto' or 'thesis') and warnings for the unusable ones."""
     if windows == "auto":
@@ -248,8 +268,20 @@ def identify(data=EXAMPLE, *, windows: str = "auto", window_s: float = 1.0,
         res = ident.grid(Ks, Ts, fit_idx, per_window=per_window_grid)
     say(f"{res.method}: K = {res.K:.4g} 1/s, T = {res.T:.4g} s, cost {res.cost:.4g} mm^2, "
         f"{res.iterations} iterations, {res.evaluations} runs, {res.wall_s:.3f} s ({res.message})")
-    ci_start = ident.start_state_ci(res, fit_idx)
+    if method == "gradient" and not res.converged:
+        raise NumericalError(f"valve fit did not converge: {res.message}; the record may not "
+                             "be a step response of this valve (try --method grid, another "
+                             "--start K,T, or check the record's columns and signs)")
     r, _ = ident.residuals(res.K, res.T)
+    explained = explained_fraction(ident, r, fit_idx)
+    if not explained > MIN_EXPLAINED:
+        raise NumericalError(
+            f"the fit (K = {res.K:.4g} 1/s, T = {res.T * 1e3:.4g} ms) explains "
+            f"{max(explained, 0) * 100:.1f} % of the position's variation in the fit windows, "
+            f"no better than a constant position (needed: > {MIN_EXPLAINED:.0%}): the LVDT "
+            "position does not follow the demand (a constant record, an inverted sign, or "
+            "swapped columns?)")
+    ci_start = ident.start_state_ci(res, fit_idx)
     rms_w = ident.window_rms(res.K, res.T, r)
     validation = None
     if check_idx:
@@ -289,6 +321,7 @@ def identify(data=EXAMPLE, *, windows: str = "auto", window_s: float = 1.0,
                      "weight": weight_of.get(i, 0.0) if i is not None else 0.0})
     summary = {
         "K": res.K, "T": res.T, "cost": res.cost, "rms_mm": res.rms_mm, "ci95": res.ci95,
+        "explained_fraction": explained,
         "method": res.method, "iterations": res.iterations, "weights": weights,
         "windows": rows,
     }
