@@ -66,7 +66,8 @@ def main(argv=None) -> int:
     interrupted run writes none."""
     args = build_parser().parse_args(argv)
     reset_interrupt()
-    main_thread = threading.current_thread() is threading.main_thread()
+    main_thread = (threading.current_thread() is threading.main_thread()
+                   and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN)
     previous = signal.signal(signal.SIGINT, sigint_handler) if main_thread else None
     try:
         with contextlib.ExitStack() as stack:
