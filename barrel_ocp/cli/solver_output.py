@@ -10,7 +10,7 @@ import sys
 
 #: Text that marks a line as a solver's message, not one of the command's own.
 SOLVER_MARKS = ("t + h = t", "mxstep", "CVODES", "CVode", "IDAS", "IDA_", "[IDA",
-                "The solver will continue anyway", "SUNDIALS", "KINSOL")
+                "The solver will continue anyway", "mxhnil", "SUNDIALS", "KINSOL")
 
 
 class _Filter:
