@@ -8,9 +8,12 @@ import collections
 import contextlib
 import sys
 
+from ..errors import interrupted
+
 #: Text that marks a line as a solver's message, not one of the command's own.
 SOLVER_MARKS = ("t + h = t", "mxstep", "CVODES", "CVode", "IDAS", "IDA_", "[IDA",
-                "The solver will continue anyway", "mxhnil", "SUNDIALS", "KINSOL")
+                "The solver will continue anyway", "mxhnil", "SUNDIALS", "KINSOL",
+                "rhs failed", "right-hand side routine", "At t = ", "KeyboardInterrupt")
 
 
 class _Filter:
@@ -61,7 +64,7 @@ def collect(command: str):
         f, sys.stderr = sys.stderr, real
         if f.partial:
             f.write("\n")
-        if counts:
+        if counts and not interrupted():     # after Ctrl-C: the solver's report of it
             warnings[:] = summarize(counts)
             n = sum(counts.values())
             real.write(f"barrel-ocp {command}: warning: the ODE solver printed {n} message"

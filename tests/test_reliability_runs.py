@@ -1,0 +1,136 @@
+"""Runs that must work or end cleanly: a CSV road end to end through `simulate`, the
+output set written all-or-nothing, Ctrl-C during integration (exit 130, one line, no
+outputs) and the chamber pressures on rough roads (above vacuum with the entrained-air
+fluid)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import scipy.io
+
+from barrel_ocp.cli import main
+from barrel_ocp.components.road import CsvRoad
+from barrel_ocp.components.valve import P_ATM
+from barrel_ocp.errors import InputError
+from barrel_ocp.output import files
+
+
+def test_simulate_csv_road_end_to_end(tmp_path, capsys, monkeypatch):
+    """`simulate --speed 40 --road csv:FILE`: exit 0, the output set written; the road
+    passes through the CSV rows and the hull pitch in the time series is the rigid hull's
+    asin((y(s_f) - y(s_r)) / L_c) on it, while the stabilised barrel's angle (the summary's
+    peak error) stays well below the hull's pitch."""
+    s = np.arange(0.0, 60.0, 2.0)
+    y = 0.03 * np.sin(2 * np.pi * s / 14.0)
+    (tmp_path / "road.csv").write_text(
+        "distance_m,height_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in zip(s, y)))
+    monkeypatch.chdir(tmp_path)
+    rc = main(["simulate", "--speed", "40", "--road", "csv:road.csv", "--duration", "3",
+               "--no-plots", "--out", "out", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    summary = json.loads(out)
+    assert summary["road"]["kind"] == "csv" and summary["road"]["rows"] == len(s)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == \
+        ["summary.json", "timeseries.csv", "timeseries.mat"]
+    ts = scipy.io.loadmat(tmp_path / "out" / "timeseries.mat")
+    t, theta_h = ts["t_s"].ravel(), ts["theta_h_rad"].ravel()
+    L, v = summary["road"]["hull"]["contact_length_m"], 40 / 3.6
+    road = CsvRoad(tmp_path / "road.csv")
+    assert np.allclose(road.evaluate(s), y, rtol=0, atol=1e-12)     # through every row
+    expect = np.arcsin((road.evaluate(v * t + L) - road.evaluate(v * t)) / L)
+    assert np.max(np.abs(theta_h - expect)) < 1e-6 * np.max(np.abs(expect))
+    theta = ts["theta_rad"].ravel()          # the barrel's angle; its reference is 0 on roads
+    assert np.max(np.abs(theta[t > 2])) < 0.5 * np.max(np.abs(theta_h[t > 2]))
+    assert summary["metrics"]["peak_mrad"] == pytest.approx(1e3 * np.max(np.abs(theta[t >= 2])),
+                                                            rel=1e-6)
+    p = summary["pressures"]
+    assert p["p_a_min_bar"] > p["threshold_bar"] and p["below_threshold_s"] == 0
+
+
+# ---- the output set ----------------------------------------------------------------------
+def _leftovers(d):
+    return sorted(p.name for p in d.iterdir() if p.name.startswith("."))
+
+
+def test_output_set_replaces_all_or_nothing(tmp_path):
+    out = tmp_path / "a" / "b" / "run"
+    with files.output_set(out) as d:                 # parents created, set renamed in
+        files.write_json(d / "summary.json", {"run": 1})
+        (d / "extra.csv").write_text("x\n")
+    assert sorted(p.name for p in out.iterdir()) == ["extra.csv", "summary.json"]
+    with pytest.raises(RuntimeError):                # a failure while writing: old set kept
+        with files.output_set(out) as d:
+            files.write_json(d / "summary.json", {"run": 2})
+            raise RuntimeError("disk trouble")
+    assert json.loads((out / "summary.json").read_text()) == {"run": 1}
+    assert (out / "extra.csv").exists() and _leftovers(out.parent) == []
+    with files.output_set(out) as d:                 # a new set replaces the old one whole
+        files.write_json(d / "summary.json", {"run": 3})
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert _leftovers(out.parent) == []
+    fresh = tmp_path / "x" / "y"                     # a refused run leaves no directories
+    with pytest.raises(KeyboardInterrupt):
+        with files.output_set(fresh):
+            raise KeyboardInterrupt
+    assert not (tmp_path / "x").exists()
+
+
+def test_output_set_write_error_is_input_error(tmp_path):
+    with pytest.raises(InputError, match="--out .*cannot write"):
+        with files.output_set(tmp_path / "o") as d:
+            open(d / "missing_dir" / "f.json", "w")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+# ---- Ctrl-C ------------------------------------------------------------------------------
+def _cli(args, cwd):
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    exe = os.path.join(os.path.dirname(sys.executable), "barrel-ocp")   # the installed command
+    if not os.path.exists(exe):
+        pytest.skip("the barrel-ocp command is not installed beside this Python")
+    return subprocess.Popen([exe, *args], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+@pytest.mark.parametrize("delay_s", [1.0, 2.5, 4.0, 6.0, 8.5])
+def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
+    """SIGINT at several moments of a rough-road run (building, compiling, integrating):
+    exit 130, one line on stderr, no traceback, no output directory and no temporary
+    directory left."""
+    p = _cli(["simulate", "--speed", "40", "--duration", "5", "--road", "iso8608:C",
+              "--no-plots", "--out", "out"], tmp_path)
+    time.sleep(delay_s)
+    if p.poll() is not None:
+        pytest.fail(f"the run ended before the interrupt: {p.communicate()[1]}")
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1].endswith("interrupted; no outputs written")
+    assert len([l for l in err.splitlines() if "simulated" not in l]) == 1, err
+    assert "Traceback" not in err and out == ""
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---- rough roads: the chambers stay above vacuum -----------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("road, speed", [("iso8608:C", 40), ("iso8608:D", 40), ("iso8608:E", 60)])
+def test_rough_roads_keep_chambers_above_vacuum(road, speed):
+    """ISO 8608 classes C and D at 40 km/h, E at 60 km/h (rigid hull, 5 s): with the
+    entrained-air fluid both chamber pressures stay above -1 bar gauge (absolute above
+    zero), where a constant bulk modulus gave -244 to -1340 bar; the summary's extremes
+    are those of the time series."""
+    from barrel_ocp.jobs.simulate import simulate
+    r = simulate(speed, 5.0, road=road, hull="rigid")
+    p = r.summary["pressures"]
+    pa, pb = r.result.value("cylinder.p_a"), r.result.value("cylinder.p_b")
+    assert p["p_a_min_bar"] == pytest.approx(pa.min() / 1e5) and \
+        p["p_b_max_bar"] == pytest.approx(pb.max() / 1e5)
+    assert min(pa.min(), pb.min()) > -1e5 > -P_ATM
