@@ -267,3 +267,40 @@ def test_solver_messages_become_one_warning_line(capsys):
     assert len(err.splitlines()) == 1 and "warning: the ODE solver printed" in err
     assert warnings and all(w.startswith("solver: ") for w in warnings)
     assert any("t + h = t" in w for w in warnings)
+
+
+# ---- chamber pressures -------------------------------------------------------------------
+class _Run:
+    """A run's output grid and chamber pressures (what `chamber_pressures` reads)."""
+
+    def __init__(self, t, pa, pb):
+        self.t, self._v = t, {"cylinder.p_a": pa, "cylinder.p_b": pb}
+
+    def value(self, name):
+        return self._v[name]
+
+
+def test_time_below_cavitation_threshold_is_measured():
+    """p_a = A sin(2 pi f t) spends a third of each period below -A/2 (sin < -1/2 on
+    (7/12, 11/12) of a period); p_b stays high. Over 10 periods on a fine grid the
+    measured time is 10/3 periods within one grid interval per crossing."""
+    from barrel_ocp.jobs.simulate import chamber_pressures
+    f, A, dt = 2.0, 2e5, 1e-4
+    t = np.arange(0, 10 / f + dt / 2, dt)
+    r = chamber_pressures(_Run(t, A * np.sin(2 * np.pi * f * t), np.full_like(t, 3e6)), -A / 2)
+    assert r["below_threshold_s"] == pytest.approx(10 / f / 3, abs=20 * dt)
+    assert r["p_a_min_bar"] == pytest.approx(-A / 1e5, rel=1e-6)
+    assert r["p_b_max_bar"] == 30.0 and r["threshold_bar"] == -1.0
+
+
+@pytest.mark.parametrize("spec, mentions", [
+    ('{ value = -0.9 }', ("cavitation_threshold",)),
+    ('{ value = -2, unit = "bar", source = "x" }', ("cavitation_threshold", "absolute zero")),
+    ('{ value = 0.5, unit = "bar", source = "x" }', ("cavitation_threshold", "atmospheric")),
+    ('{ value = -0.9, unit = "psi", source = "x" }', ("cavitation_threshold", "psi")),
+])
+def test_cavitation_threshold_option_checked(spec, mentions, tmp_path, capsys, monkeypatch):
+    line = MODEL.split("cavitation_threshold = ", 1)[1].split("\n", 1)[0]
+    name = model_with(tmp_path, f"cavitation_threshold = {line}", f"cavitation_threshold = {spec}")
+    refused(tmp_path, capsys, monkeypatch, SIM + ["--model", name],
+            mentions=(name,) + mentions, files=(name,))

@@ -138,6 +138,7 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     if not 0 <= settle < duration:
         raise InputError(f"--settle {settle} s must be in [0, duration = {duration} s)")
     ov = road_overrides(axis, speed_kmh, peak_hull_rate)
+    threshold = cavitation_threshold(axis)
     if built:
         axis.integrator.compile([axis.system.initial_mode])
     build_s = time.perf_counter() - t0
@@ -151,7 +152,7 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "dff": axis.dff if axis.values["controller.k_dff"] != 0 else "none",
         "metrics": metrics.stabilization(res.t, _error(res), settle),
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
-        "pressures": chamber_pressures(res, cavitation_threshold(axis)),
+        "pressures": chamber_pressures(res, threshold),
         "k_s_mm_per_rad_s": axis.values["controller.k_s"] * 1e3,
         "gains": gains_of(axis), "build_s": build_s, "wall_s": wall_s,
         "solver": {"dt_s": axis.dt, **{k: v for k, v in res.stats.items() if k != "wall_s"}},
