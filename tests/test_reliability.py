@@ -65,12 +65,13 @@ def test_latin1_csv_refused(tmp_path, capsys, monkeypatch):
 
 
 def test_csv_slope_beyond_limit_refused(tmp_path, capsys, monkeypatch):
-    """Huge heights (1 km bumps on 1 m spacing) used to pitch the hull by NaN: the slope
-    between rows is checked against its limit."""
+    """Huge heights (1 km bumps on 1 m spacing) used to pitch the hull by NaN: the pitch
+    the hull would take on the rows is checked against its limit, for either hull."""
     rows = "".join(f"{s},{1000.0 * (s % 2)}\n" for s in range(10))
     (tmp_path / "road.csv").write_text("distance_m,height_m\n" + rows)
-    refused(tmp_path, capsys, monkeypatch, SIM + ["--road", "csv:road.csv"],
-            mentions=("road.csv", "slope", "0.5"), files=("road.csv",))
+    for hull in ("point", "rigid"):
+        refused(tmp_path, capsys, monkeypatch, SIM + ["--road", "csv:road.csv", "--hull", hull],
+                mentions=("road.csv", "pitch sine", "< 0.5", hull), files=("road.csv",))
 
 
 # ---- defect 5: model files ---------------------------------------------------------------

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from barrel_ocp.components.road import MAX_CSV_SLOPE, CsvRoad
+from barrel_ocp.components.road import MAX_CSV_SLOPE, CsvRoad, parse_road
 from barrel_ocp.config.model_file import SCHEMA, load_model, shipped
 from barrel_ocp.errors import InputError
 from barrel_ocp.systems.elevation_axis import build
@@ -67,7 +67,7 @@ def test_csv_valid_road_passes_through_its_samples(tmp_path, steps, slopes, star
     h = np.concatenate([[0.0], np.cumsum(np.array(slopes[:len(steps)]) * np.diff(d))])
     p = tmp_path / "road.csv"
     p.write_text("distance_m,height_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in zip(d, h)))
-    road = CsvRoad(p)
+    road, _ = parse_road(f"csv:{p}", "point")     # slopes below the point hull's limit
     y = road.evaluate(d)
     if uniform:
         assert np.allclose(y, h, rtol=0, atol=1e-9 * (1 + np.abs(h).max()))

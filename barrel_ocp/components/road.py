@@ -298,6 +298,7 @@ class CsvRoad(RoadProfile):
         self.path = os.fspath(path)
         distance, height = _read_road_csv(self.path)
         self.rows = distance.size
+        self.distance, self.height_m = distance, height
         self.s_first, self.s_last = float(distance[0]), float(distance[-1])
         self.y_first, self.y_last = float(height[0]), float(height[-1])
 
@@ -351,9 +352,34 @@ class CsvRoad(RoadProfile):
 
 
 #: Limits of a road CSV: rows (each costs about 7 operations per road evaluation) and the
-#: slope between rows (a hull pitch of asin(0.5) = 30 deg; beyond 1 the pitch is undefined).
+#: hull's pitch on it, as the sine of the pitch (0.5: 30 deg; beyond 1 it is undefined):
+#: the slope between rows for the point-contact hull, the rise over the contact length
+#: for the rigid hull (which rides over steps).
 MAX_CSV_ROWS = 20000
 MAX_CSV_SLOPE = 0.5
+
+
+def check_csv_pitch(profile: "CsvRoad", hull: "Hull"):
+    """Refuse a CSV road on which `hull` would pitch by more than asin(MAX_CSV_SLOPE),
+    judged on the rows (point contact: slope between rows; rigid hull: the rise between
+    rows L_c apart, linearly interpolated), naming the file, the place and the limit."""
+    d, h = profile.distance, profile.height_m
+    if isinstance(hull, RigidHull) and not _is_symbolic(hull.contact_length_m):
+        L = float(hull.contact_length_m)
+        s = np.union1d(d, d - L)
+        rise = np.interp(s + L, d, h) - np.interp(s, d, h)
+        k = int(np.argmax(np.abs(rise)))
+        sine, dy = abs(rise[k]) / L, rise[k]
+        what = f"between {s[k]:g} and {s[k] + L:g} m (the rigid hull's contact length)"
+    else:
+        slope = np.diff(h) / np.diff(d)
+        k = int(np.argmax(np.abs(slope)))
+        sine, dy = abs(slope[k]), h[k + 1] - h[k]
+        what = f"between the rows at {d[k]:g} and {d[k + 1]:g} m (point-contact hull)"
+    if sine >= MAX_CSV_SLOPE:
+        raise InputError(f"{profile.path}: the road rises {dy:g} m {what}, a hull pitch "
+                         f"sine of {sine:.3g}; allowed < {MAX_CSV_SLOPE:g} (heights and "
+                         "distances in metres)")
 
 
 def _read_road_csv(path: str):
@@ -394,13 +420,6 @@ def _read_road_csv(path: str):
         height.append(h)
     if len(distance) < 4:
         raise InputError(f"{path}: {len(distance)} data rows, at least 4 required")
-    slope = np.abs(np.diff(height) / np.diff(distance))
-    k = int(np.argmax(slope))
-    if slope[k] >= MAX_CSV_SLOPE:
-        raise InputError(f"{path}: rows {rows[k + 1][0]}-{rows[k + 2][0]}: the road rises "
-                         f"{height[k + 1] - height[k]:g} m over {distance[k + 1] - distance[k]:g} m "
-                         f"(slope {slope[k]:.3g}); allowed |slope| < {MAX_CSV_SLOPE:g} "
-                         "(heights and distances in metres)")
     return np.array(distance), np.array(height)
 
 
@@ -559,6 +578,8 @@ def parse_road(spec: str, hull=None):
         hull = profile.default_hull()
     elif not isinstance(hull, Hull):
         hull = parse_hull(hull)
+    if isinstance(profile, CsvRoad):
+        check_csv_pitch(profile, hull)
     return profile, hull
 
 
