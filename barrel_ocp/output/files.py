@@ -86,13 +86,17 @@ def output_set(path, what="--out"):
             raise InputError(f"{what} {p}: cannot write {e.filename or tmp} "
                              f"({e.strerror})") from None
         with _sigint_held():
-            old = None
             if p.exists():
                 old = parent / f".{p.name}.{tmp.name.rsplit('.', 2)[-2]}.old"
                 os.rename(p, old)
-            os.rename(tmp, p)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+                try:
+                    os.rename(tmp, p)
+                except OSError:
+                    os.rename(old, p)               # the old set back in place
+                    raise
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.rename(tmp, p)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         _remove_dirs(made)
@@ -113,8 +117,9 @@ def _remove_dirs(made):
 
 @contextlib.contextmanager
 def _sigint_held():
-    """SIGINT blocked (delivered after the block) in the main thread, so the swap of the
-    old output set for the new one is not cut between its two renames."""
+    """SIGINT blocked in the main thread while the old output set is swapped for the new
+    one, so the swap is not cut between its renames. A SIGINT that arrives meanwhile comes
+    after the run's outputs are complete; it is taken (the command then ends as done)."""
     main = threading.current_thread() is threading.main_thread()
     if main:
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
@@ -122,6 +127,8 @@ def _sigint_held():
         yield
     finally:
         if main:
+            if signal.SIGINT in signal.sigpending():
+                signal.sigwait({signal.SIGINT})
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
