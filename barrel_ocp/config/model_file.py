@@ -5,8 +5,11 @@ A model file is TOML. Parameters live under `[parameters.<fragment path>]`, each
 table `{ value = ..., unit = "...", source = "..." }`; the value is converted from its unit
 to the unit the fragment declares (deg -> rad, mm -> m, bar -> Pa, km/h -> m/s, ...).
 States' nominal values (typical magnitudes, the integrator's scaling) may be given the same
-way under `[nominal.<fragment path>]`. Other top-level tables (options, cases, objective)
-belong to the system that reads them.
+way under `[nominal.<fragment path>]`. Other top-level tables (options, tune, run, cases,
+gains, meta) belong to the system that reads them; their names are checked on load
+against `SCHEMA` (an unknown one is refused, naming the nearest valid name), and in
+`ModelFile.values_for` the parameters against the system's declarations (units required
+where the parameter has a dimension, declared bounds, none missing).
 """
 from __future__ import annotations
 
