@@ -79,7 +79,7 @@ MODEL_CASES = {
     "empty file": ("", "", ("model.toml", "empty")),
     "beta missing": (None, None, ("no value", "cylinder.beta")),
     "no [parameters]": ("[parameters.", "[params.", ("unknown table", "parameters")),
-    "rho = 0": ("rho = { value = 890.0,", "rho = { value = 0,", ("valve.rho", "range")),
+    "rho = 0": ("rho = { value = 890.0,", "rho = { value = 0,", ("valve.rho", "> 0")),
     "rtol = -1": ("rtol = 1e-6 ", "rtol = -1 ", ("options.rtol", "[1e-14, 0.1]")),
     "rtol = abc": ("rtol = 1e-6 ", 'rtol = "abc" ', ("options.rtol", "not a number")),
     "settle_s = abc": ("settle_s = 2.0", 'settle_s = "abc"', ("options.settle_s", "not a number")),

@@ -159,7 +159,7 @@ class ServoValve(Fragment):
         rho = self.parameter("rho", "kg/m^3", doc="fluid density", source="(2.1)",
                              bounds=POSITIVE)
         p_s = self.parameter("p_s", "Pa", doc="supply pressure (gage)", source="(4.1)",
-                             bounds=NONNEG)
+                             bounds=POSITIVE)
         p_e = self.parameter("p_e", "Pa", doc="tank pressure (gage)", source="(4.2)",
                              bounds=(-P_ATM, float("inf")))
         p_tr = self.parameter("p_tr", "Pa", doc="laminar width of the regularised root",

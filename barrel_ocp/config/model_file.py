@@ -145,8 +145,13 @@ class ModelFile:
             x = convert(value, unit or "", v.unit, where)
             lo, hi = v.bounds
             if not lo <= x <= hi:
-                raise InputError(f"{where} = {value!r} {unit or ''} is outside its allowed "
-                                 f"range [{lo:g}, {hi:g}] {v.unit}".replace("  ", " "))
+                written = f"{where} = {value!r}{' ' + unit if unit else ''}"
+                if hi == math.inf and 0 < lo <= 1e-12:
+                    raise InputError(f"{written} must be > 0")
+                if hi == math.inf and lo == 0:
+                    raise InputError(f"{written} must be >= 0")
+                raise InputError(f"{written} is outside its allowed range [{lo:g}, {hi:g}] "
+                                 f"{v.unit}")
             out[full] = x
         missing = [n for n in system.param_names
                    if n not in out and n not in computed and system.var_by_name[n].default is None

@@ -154,7 +154,8 @@ class ElevationAxis:
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
             raise InputError(f"{self.model.path}: [nominal]: {e}") from None
-        vals = self.model.values_for(self.system, computed=("controller.k_s",))
+        vals = self.model.values_for(self.system, computed=("controller.k_s", *sine_vals,
+                                                             *(overrides or {})))
         vals.update(sine_vals)
         vals.update(overrides or {})
         if not dither:
