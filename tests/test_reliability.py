@@ -81,8 +81,8 @@ MODEL_CASES = {
     "no [parameters]": ("[parameters.", "[params.", ("unknown table", "parameters")),
     "rho = 0": ("rho = { value = 890.0,", "rho = { value = 0,", ("valve.rho", "> 0")),
     "rtol = -1": ("rtol = 1e-6 ", "rtol = -1 ", ("options.rtol", "[1e-14, 0.1]")),
-    "rtol = abc": ("rtol = 1e-6 ", 'rtol = "abc" ', ("options.rtol", "not a number")),
-    "settle_s = abc": ("settle_s = 2.0", 'settle_s = "abc"', ("options.settle_s", "not a number")),
+    "rtol = abc": ("rtol = 1e-6 ", 'rtol = "abc" ', ("options.rtol", "not a finite number")),
+    "settle_s = abc": ("settle_s = 2.0", 'settle_s = "abc"', ("options.settle_s", "not a finite number")),
     "p_s without unit": ('p_s = { value = 70.0, unit = "bar",', "p_s = { value = 70.0,",
                          ("valve.p_s", "no unit", "Pa")),
     "option typo": ('road = "sine" ', 'rod = "bump" ', ("options.rod", "did you mean 'road'")),
@@ -112,7 +112,7 @@ def test_friction_case_value_refused(tmp_path, capsys, monkeypatch):
     text = shipped("friction_testbed").read_text()
     (tmp_path / "bed.toml").write_text(text.replace("A_T = 1.0\n", 'A_T = "x"\n', 1))
     refused(tmp_path, capsys, monkeypatch, ["friction-cases", "--model", "bed.toml", "--out", "o"],
-            mentions=("bed.toml", "cases[0].A_T", "not a number"), files=("bed.toml",))
+            mentions=("bed.toml", "cases[0].A_T", "not a finite number"), files=("bed.toml",))
 
 
 def test_tune_case_option_refused(tmp_path, capsys, monkeypatch):

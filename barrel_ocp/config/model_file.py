@@ -92,7 +92,8 @@ def _check_tables(path, data, schema, where=""):
             raise InputError(f"{path}: {name} must be {{ value = ..., unit = \"...\", "
                              "source = \"...\" }")
         elif kind.startswith("num"):
-            convert(v, "", "", f"{path}: {name}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise InputError(f"{path}: {name} = {v!r} is not a finite number")
             lo, hi = (float(x) for x in kind.split(":")[1:]) if ":" in kind else (-math.inf, math.inf)
             if not lo <= v <= hi:
                 raise InputError(f"{path}: {name} = {v!r} is outside [{lo:g}, {hi:g}]")
