@@ -2,6 +2,7 @@
 `barrel_ocp.jobs.friction_cases`, write)."""
 from __future__ import annotations
 
+import math
 import sys
 
 
@@ -32,17 +33,26 @@ def run(args):
                          f"{row['stuck_fraction']:.0%} ({wall_s:.2f} s)\n")
         sys.stderr.flush()
 
-    if args.duration is not None and not args.duration > 0:
-        from ..errors import InputError
-        raise InputError(f"--duration {args.duration} must be > 0 s")
-    out = files.out_dir(args.out)
+    from ..config.model_file import load_model
+    from ..errors import InputError
+    from ..jobs.simulate import MAX_SAMPLES
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise InputError(f"--duration {args.duration} must be a positive number of seconds")
+    mf = load_model(args.model)
+    dt = float(mf.section("run").get("dt_s", 1e-3))
+    if args.duration is not None and args.duration / dt > MAX_SAMPLES:
+        raise InputError(f"--duration {args.duration:g} s is {args.duration / dt:.3g} output "
+                         f"samples per case at dt_s = {dt:g} s; at most {MAX_SAMPLES:.0e} "
+                         f"(--duration <= {MAX_SAMPLES * dt:g} s)")
+    out = files.check_out(args.out)
     res = friction_cases(args.model, args.duration, progress)
-    for i in range(len(res.cases)):
-        files.write_csv(out / f"case{i + 1:02d}.csv", res.timeseries(i))
-    if not args.no_plots:
-        for name, fig in res.plot().items():
-            save(fig, out / f"{name}.png")
-    files.write_json(out / "summary.json", res.summary)
+    figs = {} if args.no_plots else res.plot()
+    with files.output_set(out) as d:
+        for i in range(len(res.cases)):
+            files.write_csv(d / f"case{i + 1:02d}.csv", res.timeseries(i))
+        for name, fig in figs.items():
+            save(fig, d / f"{name}.png")
+        files.write_json(d / "summary.json", res.summary)
     if args.json:
         print(files.dumps(res.summary))
     else:

@@ -7,6 +7,7 @@ Figs. 50-59).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,12 +16,17 @@ import numpy as np
 
 from ..analysis import metrics
 from ..components.road import sine_amplitude_for_peak_hull_rate
+from ..components.valve import P_ATM
+from ..config.model_file import convert
 from ..config.gains import gains_of, read_gains
 from ..errors import InputError
 from ..systems.elevation_axis import ElevationAxis
 from .result import dataframe
 
 __all__ = ["SERIES", "SimulateResult", "simulate", "road_overrides"]
+
+#: Most output samples (duration / dt_s) of one run: about 100 MB of states and series.
+MAX_SAMPLES = 1e6
 
 #: Time series of a run: {column: model variable}.
 SERIES = {"theta_rad": "barrel.flange.phi", "theta_r_rad": "joint.theta_r",
@@ -77,8 +83,9 @@ class SimulateResult:
 def road_overrides(axis, speed_kmh, peak_hull_rate=None) -> dict:
     """Road parameters of a run at `speed_kmh` [km/h] (and, on the sine road, the
     amplitude giving the peak hull rate `peak_hull_rate` [rad/s])."""
-    if not (0 < speed_kmh <= 100):
-        raise InputError(f"--speed {speed_kmh} km/h is outside (0, 100]")
+    lo, hi = (3.6 * b for b in axis.system.var_by_name["road.speed"].bounds)
+    if not (lo <= speed_kmh <= hi):
+        raise InputError(f"--speed {speed_kmh:g} km/h is outside [{lo:g}, {hi:g}] km/h")
     ov = {"road.speed": speed_kmh / 3.6}
     if peak_hull_rate is not None:
         if axis.profile is not None:
@@ -107,19 +114,35 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     compiled: 4-11x faster than CVODES on the thesis's roads, errors against a tight run
     as small) or 'cvodes'.
     """
-    if not duration > 0:
-        raise InputError(f"--duration {duration} s must be > 0")
+    if not (duration > 0 and math.isfinite(duration)):
+        raise InputError(f"--duration {duration} s must be a positive number")
+    if road is not None and not str(road).strip():
+        raise InputError("--road is empty; allowed: sine | bump | iso8608:CLASS[:SEED] | csv:FILE")
+    gains_file = None
     if isinstance(gains, (str, Path)):
-        gains = read_gains(gains)
+        gains_file, gains = gains, read_gains(gains)
     t0 = time.perf_counter()
-    if axis is None:
+    built = axis is None
+    if built:
         axis = ElevationAxis(model, road=road, hull=hull, dff=dff, dither=dither,
                              overrides=gains, integrator=integrator)
-        axis.integrator.compile([axis.system.initial_mode])
+    n_samples = duration / axis.dt
+    if n_samples > MAX_SAMPLES:
+        raise InputError(f"--duration {duration:g} s is {n_samples:.3g} output samples at dt_s = "
+                         f"{axis.dt:g} s; at most {MAX_SAMPLES:.0e} (--duration <= "
+                         f"{MAX_SAMPLES * axis.dt:g} s)")
+    for k, v in (gains or {}).items():        # named against the gains file, not the model
+        lo, hi = axis.system.var_by_name[k].bounds
+        if not lo <= v <= hi:
+            raise InputError(f"{gains_file or 'gains'}: {k.split('.', 1)[1]} = {v!r} is outside "
+                             f"its allowed range [{lo:g}, {hi:g}] {axis.system.var_by_name[k].unit}")
     settle = axis.settle_s if settle_s is None else float(settle_s)
     if not 0 <= settle < duration:
         raise InputError(f"--settle {settle} s must be in [0, duration = {duration} s)")
     ov = road_overrides(axis, speed_kmh, peak_hull_rate)
+    threshold = cavitation_threshold(axis)
+    if built:
+        axis.integrator.compile([axis.system.initial_mode])
     build_s = time.perf_counter() - t0
     t1, b1 = time.perf_counter(), axis.integrator.build_s
     res = axis.run(duration, ov, progress=progress, integrator=integrator)
@@ -133,6 +156,7 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "dff": axis.dff if axis.values["controller.k_dff"] != 0 else "none",
         "metrics": metrics.stabilization(res.t, _error(res), settle),
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
+        "pressures": chamber_pressures(res, threshold),
         "k_s_mm_per_rad_s": axis.values["controller.k_s"] * 1e3,
         "gains": gains_of(axis), "build_s": build_s, "wall_s": wall_s,
         "solver": {"dt_s": axis.dt, **{k: v for k, v in res.stats.items() if k != "wall_s"},
@@ -145,6 +169,40 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         summary["metrics_no_dff"] = metrics.stabilization(r0.t, _error(r0), settle)
         out.result_no_dff = r0
     return out
+
+
+#: Default cavitation threshold [Pa gauge] when the model file's options give none.
+CAVITATION_THRESHOLD_PA = -0.9e5
+
+
+def cavitation_threshold(axis) -> float:
+    """The model file's `options.cavitation_threshold` ({ value, unit = "bar" | "Pa",
+    source }) [Pa gauge], or `CAVITATION_THRESHOLD_PA`."""
+    spec = axis.options.get("cavitation_threshold")
+    if spec is None:
+        return CAVITATION_THRESHOLD_PA
+    where = f"{axis.model.path}: options.cavitation_threshold"
+    if not isinstance(spec, dict) or "value" not in spec or "unit" not in spec:
+        raise InputError(f"{where} must be {{ value = ..., unit = \"bar\", source = \"...\" }}")
+    p = convert(spec["value"], spec["unit"], "Pa", where)
+    if not -P_ATM < p < 0:
+        raise InputError(f"{where} = {p:g} Pa gauge is outside (-{P_ATM:g}, 0) Pa: "
+                         "between absolute zero and atmospheric")
+    return p
+
+
+def chamber_pressures(res, threshold_pa) -> dict:
+    """Min and max of the chamber pressures p_a, p_b [bar gauge] on the output grid and the
+    time [s] either spends below `threshold_pa` [Pa gauge] (a sample below it counts its
+    grid interval)."""
+    pa, pb = res.value("cylinder.p_a"), res.value("cylinder.p_b")
+    below = np.minimum(pa, pb) < threshold_pa
+    dt = np.diff(res.t)
+    t_below = float(np.sum(dt[below[:-1] | below[1:]])) if len(dt) else 0.0
+    return {"p_a_min_bar": float(pa.min()) / 1e5, "p_a_max_bar": float(pa.max()) / 1e5,
+            "p_b_min_bar": float(pb.min()) / 1e5, "p_b_max_bar": float(pb.max()) / 1e5,
+            "threshold_bar": threshold_pa / 1e5, "below_threshold_s": t_below,
+            "atmospheric_Pa": P_ATM}
 
 
 def timeseries(res) -> dict:
