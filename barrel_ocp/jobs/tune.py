@@ -672,7 +672,8 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
 
     Stopping rules (returned as `rule`): 'kkt' the optimality test passed (with
     `kkt_stop`); 'slsqp' SLSQP's own test (the change of f, or the step, below
-    ftol |f(z0)|, and constraint violations below that too) in a round that did not move;
+    ftol |f(z0)|, and constraint violations below that too) in a round that did not move,
+    also with ftol cut 100-fold and 10^4-fold;
     'max_iter' the iteration limit (over all rounds); 'slsqp-failed' SLSQP gave up (its
     message says why, e.g. a line search with no descent) in a round that did not move.
     Returns (z, history, rule, message, kkt at z)."""
@@ -706,6 +707,7 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
                 raise _Stop
 
     zk, T, fs, used, r = z0, None, (step0 / gmax if gmax > 0 else 1.0), 0, None
+    tighten, f_tol_k = 0, f_tol
     try:
         at(zk)
         while used < max_iter:
@@ -730,13 +732,20 @@ def optimise(problem, z0, max_iter=100, progress=None, ftol=1e-6, kkt_stop=True,
                 lambda y, z_of=z_of, fs=fs: problem.evaluate(z_of(y), False)["f"] * fs,
                 np.zeros(n) if T is not None else zk, jac=jac, method="SLSQP",
                 bounds=None if T is not None else [(0.0, 1.0)] * n, constraints=cons,
-                options={"maxiter": it, "ftol": f_tol * fs})
+                options={"maxiter": it, "ftol": f_tol_k * fs})
             used += max(int(r.nit), 1)
             z = z_of(r.x)
             at(z)
             moved = not np.array_equal(z, zk)
+            if r.status == 0 and not moved and tighten < 2:
+                # SLSQP's own test, met at once, but not the optimality test: the same
+                # round again with a 100 times smaller ftol (twice at most)
+                tighten += 1
+                f_tol_k /= 100
+                continue
             if (r.status != 9 and not moved) or used >= max_iter:
                 break
+            tighten, f_tol_k = 0, f_tol
             zk = z
             progress(f"round ends ({r.message}); Hessian of the Lagrangian by differences "
                      f"({n} gradient evaluations)")
