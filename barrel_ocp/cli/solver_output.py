@@ -67,6 +67,8 @@ def collect(command: str):
         if counts and not interrupted():     # after Ctrl-C: the solver's report of it
             warnings[:] = summarize(counts)
             n = sum(counts.values())
+            while isinstance(real, _Filter):    # past an enclosing collect: one line, once
+                real = real.real
             real.write(f"barrel-ocp {command}: warning: the ODE solver printed {n} message"
                        f"{'s' if n > 1 else ''} ({warnings[0][8:]}"
                        f"{'; and more' if len(warnings) > 1 else ''}); check the result, or try "
