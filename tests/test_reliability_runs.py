@@ -105,9 +105,14 @@ def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
     """SIGINT at several moments of a rough-road run (building, compiling, integrating):
     exit 130, one line on stderr, no traceback, no output directory and no temporary
     directory left."""
+    # The delays count from the end of the command's start-up (Python and the imports,
+    # before its SIGINT handler is installed), timed here on this machine's present load.
+    t0 = time.perf_counter()
+    _cli(["--version"], tmp_path).communicate(timeout=300)
+    startup_s = time.perf_counter() - t0
     p = _cli(["simulate", "--speed", "40", "--duration", "5", "--road", "iso8608:C",
               "--no-plots", "--out", "out"], tmp_path)
-    time.sleep(delay_s)
+    time.sleep(1.5 * startup_s + delay_s)
     if p.poll() is not None:
         pytest.fail(f"the run ended before the interrupt: {p.communicate()[1]}")
     p.send_signal(signal.SIGINT)
