@@ -10,7 +10,7 @@ CLI's default window weights 'amplitude' (all 1 on the thesis windows: four per 
 Timed:
 
   gradient (auto start)      least squares (scipy trf) from the data-driven start (the default)
-  gradient (K=10, T=0.01)    the same from the issue's far start
+  gradient (K=10, T=0.01)    the same from a far start
   grid (batched)             one integrator run per grid point for all windows (what
                              `identify --method grid` does)
   grid (per window)          one run per grid point AND window, as the thesis's m-file

@@ -1,5 +1,5 @@
 """Benchmark of `barrel-ocp simulate`: the project's hybrid integrator against an in-process
-scipy baseline on the same right-hand side (issue 3, item 5).
+scipy baseline on the same right-hand side.
 
     python experiments/benchmarks/simulate.py            # about 2-4 min
     python experiments/benchmarks/simulate.py --quick    # skip the scipy baseline
@@ -48,7 +48,7 @@ from barrel_ocp.systems.elevation_axis import ElevationAxis
 
 OUT = Path(__file__).resolve().parents[1] / "out"
 SPEED_KMH, DURATION = 40.0, 20.0
-TARGET_WALL_S_PER_S = 0.1 / 20.0                   # issue 3: 20 s in at most 0.1 s
+TARGET_WALL_S_PER_S = 0.1 / 20.0                   # the goal: 20 s of the main job in at most 0.1 s
 OV = {"road.speed": SPEED_KMH / 3.6}
 #: CVODES without Newton iterations: LSODA stays on its non-stiff (Adams) method through
 #: this run, so the dithered closed loop is not stiff at these tolerances.
