@@ -96,8 +96,15 @@ def _cli(args, cwd):
     exe = os.path.join(os.path.dirname(sys.executable), "barrel-ocp")   # the installed command
     if not os.path.exists(exe):
         pytest.skip("the barrel-ocp command is not installed beside this Python")
-    return subprocess.Popen([exe, *args], cwd=cwd,
+    # SIGINT as a terminal gives it: a job started in the background of a non-interactive
+    # shell (as a CI runner may start the tests) inherits it ignored, and the command then
+    # rightly leaves it ignored.
+    return subprocess.Popen([exe, *args], cwd=cwd, preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.mark.parametrize("delay_s", [1.0, 2.5, 4.0, 6.0, 8.5])
