@@ -363,13 +363,12 @@ def test_lagrangian_hessian_and_its_metric_on_a_quadratic():
     p = _TiltedQuadratic()
     z = np.full(len(p.c), 0.999)          # near the upper bound: backward differences there
     H = lagrangian_hessian(p, z, np.array([0.7]))
-    assert_allclose = np.testing.assert_allclose
-    assert_allclose(H, p.A, rtol=1e-6, atol=1e-6 * np.abs(p.A).max())
+    np.testing.assert_allclose(H, p.A, rtol=1e-6, atol=1e-6 * np.abs(p.A).max())
     T = preconditioner(H)
-    assert_allclose(T.T @ H @ T, np.eye(len(z)), atol=1e-9)     # positive definite: |H| = H
+    np.testing.assert_allclose(T.T @ H @ T, np.eye(len(z)), atol=1e-9)     # positive definite: |H| = H
     # an indefinite H: its negative curvature counts by its size, tiny curvature by the floor
     T = preconditioner(np.diag([-4.0, 1e-9, 1e3]))
-    assert_allclose(np.abs(np.diag(T)), [0.5, 1.0, 1 / math.sqrt(1e3)])
+    np.testing.assert_allclose(np.abs(np.diag(T)), [0.5, 1.0, 1 / math.sqrt(1e3)])
 
 
 def test_rounds_reach_the_constrained_minimum_of_a_badly_scaled_quadratic():
