@@ -1,4 +1,4 @@
 """`python -m barrel_ocp`: the command line."""
-from .cli.main import entry_point
+from .cli import entry_point
 
 entry_point()

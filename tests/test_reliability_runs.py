@@ -131,6 +131,30 @@ def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("fraction", [0.25, 0.5, 0.75])
+def test_sigint_while_starting_exits_130(tmp_path, fraction):
+    """SIGINT during the start-up's imports (numpy, CasADi, the sub-commands: after the
+    executable's light first module installed its handler, before `main` runs): exit 130
+    and one line, not Python's KeyboardInterrupt traceback. The moment is a fraction of
+    the way from the handler (timed by importing barrel_ocp.cli alone) to the end of
+    the start-up (timed by `--version`); the interpreter's own start before it is
+    Python's."""
+    def wall(cmd):
+        t0 = time.perf_counter()
+        subprocess.run(cmd, cwd=tmp_path, capture_output=True, timeout=300)
+        return time.perf_counter() - t0
+    t_handler = wall([sys.executable, "-c", "import barrel_ocp.cli"])
+    t_started = wall([os.path.join(os.path.dirname(sys.executable), "barrel-ocp"), "--version"])
+    p = _cli(["simulate", "--speed", "40", "--no-plots", "--out", "out"], tmp_path)
+    time.sleep(t_handler + fraction * max(t_started - t_handler, 0.0))
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert len(err.strip().splitlines()) == 1 and err.strip().endswith("no outputs written"), err
+    assert "Traceback" not in err and out == ""
+    assert list(tmp_path.iterdir()) == []
+
+
 # ---- rough roads: the chambers stay above vacuum -----------------------------------------
 @pytest.mark.slow
 @pytest.mark.parametrize("road, speed", [("iso8608:C", 40), ("iso8608:D", 40), ("iso8608:E", 60)])

@@ -19,12 +19,10 @@ from .. import __version__
 from ..errors import BarrelError, interrupted, reset_interrupt, sigint_handler
 from . import bode, friction_cases, identify, make_valve_data, simulate, solver_output, sweep, tune
 
-__all__ = ["build_parser", "main", "entry_point"]
+__all__ = ["build_parser", "main"]
 
 #: Sub-command modules, in the order `--help` lists them.
 COMMANDS = (simulate, identify, tune, bode, friction_cases, sweep, make_valve_data)
-#: The BLAS/OpenMP thread variables the command line sets (to 1, unless already set).
-THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -103,16 +101,3 @@ def _one_line(e) -> str:
 def _interrupted(args) -> int:
     sys.stderr.write(f"barrel-ocp {args.command}: interrupted; no outputs written\n")
     return 130
-
-
-def entry_point():
-    """The `barrel-ocp` executable: one BLAS thread per process (the small dense linear
-    algebra here gains nothing from BLAS threads, and on a busy 2-core machine they
-    contend: sensitivity runs measured 2-3x slower), set before numpy loads, then `main`."""
-    for v in THREAD_VARIABLES:
-        os.environ.setdefault(v, "1")
-    sys.exit(main())
-
-
-if __name__ == "__main__":
-    entry_point()
