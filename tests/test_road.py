@@ -79,6 +79,28 @@ def test_iso_seed_reproducible_and_symbolic_matches_numeric():
     assert np.allclose(np.asarray(symbolic(ca.DM(s).T)).ravel(), a.evaluate(s), atol=1e-14)
 
 
+def test_iso_parametric_road_is_one_code_for_every_seed_and_class():
+    """As parameters of the road fragment (defaults: the realisation's phases and level),
+    two classes and seeds give the same generated code, and each, at its defaults, the
+    realisation's own heights."""
+    from barrel_ocp.core import Fragment
+    s = np.linspace(0, 300, 57)
+    x = ca.SX.sym("x")
+    codes = []
+    for road in (ISO8608Road("B", 1), ISO8608Road("D", 7)):
+        frag = Fragment("road", "")
+        r = road.parametric(frag)
+        ps = [v for v in frag.vars.values() if v.kind == "parameter"]
+        assert len(ps) == road.n_harmonics + 1
+        f = ca.Function("y", [x, ca.vertcat(*[v.sym for v in ps])], [r.height(x)])
+        y = np.asarray(f(ca.DM(s).T, ca.DM([v.default for v in ps]))).ravel()
+        assert np.allclose(y, road.evaluate(s), rtol=0, atol=1e-14 * road.variance() ** 0.5 * 100)
+        gen = ca.CodeGenerator("y")
+        gen.add(f)
+        codes.append(gen.dump())
+    assert codes[0] == codes[1]
+
+
 # ----------------------------------------------------------- exact hull derivatives
 
 

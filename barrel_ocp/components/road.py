@@ -107,6 +107,12 @@ class RoadProfile:
     def default_hull(self) -> "Hull":
         return RigidHull()
 
+    def parametric(self, frag) -> "RoadProfile":
+        """This profile with its data as parameters of the road fragment `frag` (their
+        defaults this profile's values), where that lets one compiled model serve many
+        profiles; the base class has none and returns itself."""
+        return self
+
     def describe(self) -> str:
         raise NotImplementedError
 
@@ -239,9 +245,30 @@ class ISO8608Road(RoadProfile):
         """Height variance of the realisation, sum(A_i^2)/2 [m^2]."""
         return float(np.sum(self.amplitudes**2) / 2.0)
 
+    def parametric(self, frag):
+        """A copy whose phases `phase_000`... [rad] and level `gd_n0` [m^3] are parameters
+        of `frag` (defaults: this realisation's), the frequency grid staying constant: the
+        generated code of a model is then the same for every class and seed on the grid,
+        so it compiles once (the fast path caches it by a hash of the code), where a
+        constant harmonic sum compiled anew for each seed (about 25 s a mode)."""
+        import copy
+        r = copy.copy(self)
+        r._phases = ca.vertcat(*[frag.parameter(
+            f"phase_{i:03d}", "rad", default=float(ph), doc=f"phase of harmonic {i}",
+            source=f"ISO 8608 road, seed {self.seed}") for i, ph in enumerate(self.phases)])
+        r._gd_n0 = frag.parameter("gd_n0", "m^3", default=self.gd_n0, bounds=(0.0, math.inf),
+                                  doc="displacement PSD at n0 = 0.1 cycle/m",
+                                  source=f"ISO 8608 class {self.road_class}")
+        return r
+
     def height(self, s):
-        arg = TWO_PI * ca.DM(self.frequencies) * s + ca.DM(self.phases)
-        return ca.dot(ca.DM(self.amplitudes), ca.sin(arg))
+        phases = getattr(self, "_phases", ca.DM(self.phases))
+        amplitudes = ca.DM(self.amplitudes)
+        if hasattr(self, "_gd_n0"):      # A_i = sqrt(G_d(n0)) sqrt(2 (n_i/n0)^-2 dn_i)
+            shape = np.sqrt(2.0 * (self.frequencies / ISO8608_N0) ** -2 * self.bandwidths)
+            amplitudes = ca.sqrt(self._gd_n0) * ca.DM(shape)
+        arg = TWO_PI * ca.DM(self.frequencies) * s + phases
+        return ca.dot(amplitudes, ca.sin(arg))
 
     def evaluate(self, s, chunk=4096):
         """Height [m] on a numpy array of `s` [m], vectorised in numpy (chunked)."""
@@ -624,7 +651,7 @@ def road_source(name="road", profile=None, hull=None):
         v = frag.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))
         le = frag.parameter("amplitude", "m", doc="sine road amplitude", bounds=(0, 10))
         lam = frag.parameter("wavelength", "m", doc="sine road wavelength", bounds=(1e-3, 1e6))
-        prof = profile if profile is not None else SineRoad(le, lam)
+        prof = profile.parametric(frag) if profile is not None else SineRoad(le, lam)
         hl = hull if hull is not None else prof.default_hull()
         m = hull_motion(prof, hl, v, t)
         return {"theta": m["theta_h"], "omega": m["omega_h"], "alpha": m["alpha_h"],

@@ -7,7 +7,8 @@ baseline, in this process's run of the same spec), and the rerun of a finished s
 The spec: ISO 8608 class C roads at 20 and 40 km/h, road seeds 1..cases/2, rigid hull,
 Table 2 gains, beta and T_c spread uniformly by +-20 %. Each configuration runs the
 command line (`barrel-ocp sweep`, a fresh process: imports, pool start and model builds
-included) into its own empty directory. The speed-up is wall(1 worker) / wall(2 workers);
+included) into its own empty directory, after a warm-up sweep of one short case that
+compiles the model into the on-disk cache (both timed runs load it). The speed-up is wall(1 worker) / wall(2 workers);
 on 2 idle cores it should be at least 1.7 (each worker builds its model per road once,
 0.3 s against seconds of simulation). The rerun is `barrel-ocp sweep` on the finished
 directory: it reads results.jsonl, finds every case done and runs nothing. Results with
@@ -66,6 +67,10 @@ def main():
         d = Path(d)
         (d / "spec.toml").write_text(SPEC.format(duration=a.duration, settle=a.duration / 5,
                                                  seeds=a.cases // 2))
+        # Warm-up: the fast path compiles the model once (one library for every seed and
+        # class, cached on disk); neither timed run should pay for it.
+        (d / "warm.toml").write_text(SPEC.format(duration=0.2, settle=0.04, seeds=1))
+        run(["warm.toml", "--out", "warm", "--workers", "1"], d)
         w1 = run(["spec.toml", "--out", "w1", "--workers", "1"], d)
         w2 = run(["spec.toml", "--out", "w2", "--workers", "2"], d)
         rerun = run(["spec.toml", "--out", "w2", "--workers", "2"], d)
