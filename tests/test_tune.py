@@ -377,3 +377,54 @@ def test_rounds_reach_the_constrained_minimum_of_a_badly_scaled_quadratic():
                                       ftol=1e-14)
     assert np.linalg.norm(z - p.zstar) < 1e-5
     assert k["multipliers"][0] == pytest.approx(p.lam, rel=1e-4)
+
+
+# ---- the same iterates from any caller --------------------------------------------------------
+_SLSQP_SCRIPT = r'''
+import json, os, sys
+import numpy as np, scipy.optimize as so
+n = 10
+rng = np.random.default_rng(3)
+A = rng.standard_normal((n, n)); H = A @ A.T + np.diag(np.geomspace(1e-2, 1e4, n))
+b, C = rng.standard_normal(n), rng.standard_normal((3, n))
+mv = lambda M, z: np.einsum("ij,j->i", M, z)        # no BLAS call in the problem itself
+f = lambda z: 0.5 * z @ mv(H, z) - b @ z + 0.1 * np.sum(np.cos(3 * z)) + np.sum(z**4)
+g = lambda z: mv(H, z) - b - 0.3 * np.sin(3 * z) + 4 * z**3
+c = lambda z: 0.3 - 0.05 * mv(C, z) ** 2 - 0.01 * np.sin(mv(C, z))
+dc = lambda z: (-0.1 * mv(C, z) - 0.01 * np.cos(mv(C, z)))[:, None] * C
+xs = []
+def run():
+    so.minimize(f, np.full(n, 0.5), jac=g, method="SLSQP", bounds=[(0, 1)] * n,
+                constraints=[{"type": "ineq", "fun": c, "jac": dc}],
+                callback=lambda x: xs.append(x.tolist()), options={"maxiter": 30, "ftol": 1e-12})
+if sys.argv[1] == "pinned":
+    from barrel_ocp.jobs.blas import one_blas_thread
+    with one_blas_thread() as info:
+        run()
+else:
+    info = {}
+    run()
+print(json.dumps({"xs": xs, "info": info}))
+'''
+
+
+def test_slsqp_iterates_pinned_to_one_blas_thread_match_a_one_thread_process():
+    """scipy's SLSQP rounds differently with OpenBLAS on one thread and on several (the
+    iterates part from the third on): `tune` runs it with every loaded OpenBLAS set to one
+    thread, as the command line's OPENBLAS_NUM_THREADS=1 does, so a Python caller on a
+    multi-core machine gets the command line's iterates bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    def run(mode, **env):
+        e = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+        p = subprocess.run([sys.executable, "-c", _SLSQP_SCRIPT, mode], env=e | env,
+                           capture_output=True, text=True, check=True)
+        return json.loads(p.stdout)
+    one = run("plain", OPENBLAS_NUM_THREADS="1")
+    pinned = run("pinned")
+    if not pinned["info"]["pinned"]:
+        pytest.skip("no OpenBLAS loaded here (another BLAS): nothing to pin")
+    assert len(one["xs"]) > 5
+    assert pinned["xs"] == one["xs"]

@@ -253,13 +253,28 @@ class ISO8608Road(RoadProfile):
         constant harmonic sum compiled anew for each seed (about 25 s a mode)."""
         import copy
         r = copy.copy(self)
+        vals = self.parameter_values()
         r._phases = ca.vertcat(*[frag.parameter(
-            f"phase_{i:03d}", "rad", default=float(ph), doc=f"phase of harmonic {i}",
-            source=f"ISO 8608 road, seed {self.seed}") for i, ph in enumerate(self.phases)])
-        r._gd_n0 = frag.parameter("gd_n0", "m^3", default=self.gd_n0, bounds=(0.0, math.inf),
+            f"phase_{i:03d}", "rad", default=vals[f"phase_{i:03d}"], doc=f"phase of harmonic {i}",
+            source=f"ISO 8608 road, seed {self.seed}") for i in range(self.n_harmonics)])
+        r._gd_n0 = frag.parameter("gd_n0", "m^3", default=vals["gd_n0"], bounds=(0.0, math.inf),
                                   doc="displacement PSD at n0 = 0.1 cycle/m",
                                   source=f"ISO 8608 class {self.road_class}")
         return r
+
+    def parameter_values(self) -> dict:
+        """{name: value} of this realisation's parameters in `parametric` (names within the
+        road fragment): a model built on another realisation of the same frequency grid
+        runs this one with them as overrides, without a rebuild."""
+        out = {f"phase_{i:03d}": float(ph) for i, ph in enumerate(self.phases)}
+        out["gd_n0"] = float(self.gd_n0)
+        return out
+
+    def same_grid(self, other) -> bool:
+        """True if `other` is an ISO 8608 road on this one's frequency grid (so one
+        parametric model serves both)."""
+        return (isinstance(other, ISO8608Road) and other.n_harmonics == self.n_harmonics
+                and other.n_min == self.n_min and other.n_max == self.n_max)
 
     def height(self, s):
         phases = getattr(self, "_phases", ca.DM(self.phases))

@@ -298,6 +298,20 @@ def _axis(key):
     return ax, True
 
 
+def _road_of(ax, road):
+    """(profile, parameter overrides) that run `road` on `ax`, built on the same road kind:
+    another ISO 8608 seed on the same frequency grid is overrides of the road's phases;
+    any other road is the axis's own (no overrides)."""
+    from ..components.road import parse_road
+    if ax.profile is None or ax.profile.kind != "iso8608":
+        return ax.profile, {}
+    profile = parse_road(road)[0]
+    if not ax.profile.same_grid(profile):
+        raise InputError(f"road {road!r}: not on the frequency grid of the model built for "
+                         f"{ax.road_spec!r}")
+    return profile, {f"road.{k}": v for k, v in profile.parameter_values().items()}
+
+
 def drawn_value(nominal, spread, x) -> float:
     """The parameter value for standard draw `x` of `spread` around `nominal` (SI)."""
     if "abs" in spread:
@@ -317,17 +331,21 @@ def run_case(task) -> dict:
     rec = {"id": case["id"], "spec": spec["hash"], "axes": a, "params": {}}
     t0 = time.perf_counter()
     try:
-        ax, built = _axis((spec["model"], road, a["hull"], a["gains"], spec["dff"], spec["dither"]))
+        # An ISO 8608 road's seed is a set of parameter values of one model (`parametric`):
+        # the axis is built once a worker for all seeds.
+        ax, built = _axis((spec["model"], a["road"], a["hull"], a["gains"], spec["dff"], spec["dither"]))
+        profile, road_vals = _road_of(ax, road)
         params = {k: drawn_value(ax.values[k], spec["spread"][k], x) for k, x in case["draws"].items()}
         rec["params"] = params
-        nominal = ax.values
-        ax.values = dict(nominal, **params)       # the plant drawn; the controller as designed
+        nominal, nominal_profile = ax.values, ax.profile
+        # the road of the case, the plant drawn; the controller as designed
+        ax.values, ax.profile = dict(nominal, **road_vals, **params), profile
         try:
             if params:
                 ax._check(ax.values)
             s = simulate(a["speed_kmh"], spec["duration_s"], axis=ax, settle_s=spec["settle_s"]).summary
         finally:
-            ax.values = nominal
+            ax.values, ax.profile = nominal, nominal_profile
         m = {k: v for k, v in s["metrics"].items() if k != "settle_s"}
         rec["metrics"] = m | {"events": s["events"]["count"]}
         rec["built"] = built

@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
+from .blas import one_blas_thread
 from ..analysis import metrics
 from ..components.road import sine_amplitude_for_peak_hull_rate
 from ..errors import InputError
@@ -803,11 +804,23 @@ def prepare(model="elevation_axis", objective=None, start=None, free=None):
 def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter=100,
          progress=None, workers=None, check_gradient=True, ftol=1e-6, executor=None) -> TuneResult:
     """Tune the gains; `start` defaults to the model file's (Table 2) gains (see
-    `prepare`); `optimise` for max_iter and ftol; `executor` runs the cases (Tuner)."""
+    `prepare`); `optimise` for max_iter and ftol; `executor` runs the cases (Tuner).
+    Runs with OpenBLAS on one thread (`blas.one_blas_thread`), as the command line does:
+    SLSQP's iterates depend on the BLAS thread count."""
     if max_iter < 0:
         raise InputError(f"--max-iter {max_iter} must be >= 0")
     obj, base, g0, start_from = prepare(model, objective, start, free)
     progress = progress or (lambda m: None)
+    with one_blas_thread() as blas:     # the same iterates from any caller (`blas`)
+        if not blas["pinned"]:
+            progress("tune: no OpenBLAS found to set to one thread; a run from Python may "
+                     "differ from the command line's (set OPENBLAS_NUM_THREADS=1 before numpy loads)")
+        return _tune(model, obj, base, g0, start_from, max_iter, progress, workers,
+                     check_gradient, ftol, executor, blas)
+
+
+def _tune(model, obj, base, g0, start_from, max_iter, progress, workers, check_gradient, ftol,
+          executor, blas) -> TuneResult:
     tuner = Tuner(model, obj, g0, base, workers, progress, executor=executor)
     try:
         z0 = tuner.z_of(g0)
@@ -840,7 +853,7 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
                           "zero_modes_excluded": [{"state": n, "abs_eig": a} for n, a in ev["zero_modes"]]},
                          gc, bool(np.all(ev["c"] >= -KKT_TOL["feasibility"])), message, k, rule,
                          dict(tuner.counts), _problem_record(model, obj, g0, max_iter, ftol,
-                                                             tuner.workers))
+                                                             tuner.workers, blas))
         out.step_final["t"], out.step_final["y"] = ev["step"]["t"], ev["step"]["y"]
         out.step_initial["t"], out.step_initial["y"] = ev0["step"]["t"], ev0["step"]["y"]
         return out
@@ -848,7 +861,7 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
         tuner.close()
 
 
-def _problem_record(model, obj, g0, max_iter, ftol, workers) -> dict:
+def _problem_record(model, obj, g0, max_iter, ftol, workers, blas) -> dict:
     """What reproduces a run: the problem as solved, the start, the optimiser's settings
     and the software (the gains do not depend on the worker count or on the caller)."""
     import hashlib
@@ -864,7 +877,8 @@ def _problem_record(model, obj, g0, max_iter, ftol, workers) -> dict:
             "software": {"python": platform.python_version(), "numpy": np.__version__,
                          "scipy": scipy.__version__, "casadi": ca.__version__,
                          "blas_threads": {v: os.environ.get(v) for v in
-                                          ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}}}
+                                          ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")},
+                         "openblas_set_to_one_thread": blas["pinned"]}}
 
 
 def _case_row(case, r):

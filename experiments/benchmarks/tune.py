@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
+from barrel_ocp.jobs.blas import one_blas_thread
 from barrel_ocp.output import files as io
 from barrel_ocp.jobs.tune import Tuner, kkt, optimise, prepare, tune
 
@@ -58,11 +59,12 @@ def run_method(name, setup, workers, eager=False, old=None):
         t0 = time.perf_counter()
         z0 = tuner.z_of(g0)
         ev0 = tuner.evaluate(z0)
-        if old is not None:       # its defaults: 30 iterations, radius 0.05
-            z, hist, message = old(tuner, z0, np.zeros(len(z0)), np.ones(len(z0)), 30)
-            rule = message
-        else:
-            z, hist, rule, message, _ = optimise(tuner, z0, 100)
+        with one_blas_thread():   # as tune() and the command line run
+            if old is not None:       # its defaults: 30 iterations, radius 0.05
+                z, hist, message = old(tuner, z0, np.zeros(len(z0)), np.ones(len(z0)), 30)
+                rule = message
+            else:
+                z, hist, rule, message, _ = optimise(tuner, z0, 100)
         ev = tuner.evaluate(z)
         wall = time.perf_counter() - t0
         ref = 1e-3 * float(np.linalg.norm(ev0["df"]))
