@@ -108,6 +108,26 @@ def test_same_results_on_one_process_and_two_workers_model_built_once_a_worker(s
         assert c["peak"] == np.mean([p <= c["limit_mil"] for p in peak_mil]) and c["rms"] >= c["peak"]
 
 
+def test_road_seeds_run_on_one_model_give_each_seed_own_run(tmp_path):
+    """Two road seeds in one process: one axis build (a seed is the road's phase
+    parameters), and each case's metrics and events those of `simulate` on an axis built
+    for that seed alone."""
+    from barrel_ocp.jobs.simulate import simulate
+    sweep_job._AXES.clear()
+    spec = _write(tmp_path, SMALL_SPEC.replace("[20, 30, 40, 50]", "[40]")
+                  .replace("road_seed = [3]", "road_seed = [3, 4]").split("[spread]")[0])
+    res = sweep(spec, tmp_path / "out", workers=1, progress=False, plots=False)
+    assert sum(r["built"] for r in res.records) == 1 and len(res.records) == 2
+    for r in res.records:
+        own = simulate(40, 0.5, road=f"iso8608:C:{r['axes']['road_seed']}", hull="rigid",
+                       settle_s=0.1).summary
+        assert r["metrics"]["events"] == own["events"]["count"]
+        for k in ("peak_mrad", "rms_mrad"):
+            assert r["metrics"][k] == pytest.approx(own["metrics"][k], rel=1e-12)
+    a, b = (r["metrics"]["rms_mrad"] for r in res.records)
+    assert a != b
+
+
 def test_interrupted_sweep_resumes_with_the_rest_and_ends_as_a_clean_run(serial, tmp_path):
     """Stopped (Ctrl-C) after 2 cases, the results file keeps those 2; a torn line left by a
     kill mid-write is dropped; the rerun runs only the other cases and the final set
