@@ -271,8 +271,11 @@ class ScipyHybrid:
             self.nfev += sol.nfev
             self.njev += sol.njev
             self.nlu += sol.nlu
-            idx = np.rint(sol.t / dt).astype(int)
-            X[idx], M[idx] = sol.y.T, [mode] * len(idx)
+            # scipy gives a list, not an array, when no t_eval point was reached before
+            # a terminal event (an event inside the first output interval)
+            idx = np.rint(np.asarray(sol.t, float) / dt).astype(int)
+            if len(idx):
+                X[idx], M[idx] = np.asarray(sol.y).reshape(self.hi.nx, -1).T, [mode] * len(idx)
             if sol.status == 1:
                 hits = [(te[0], k) for k, te in enumerate(sol.t_events) if len(te)]
                 te, k = min(hits)
