@@ -118,14 +118,17 @@ def test_a_step_above_the_stability_limit_is_refused():
 
 def test_a_faster_mode_entered_later_is_caught():
     """k = 10 until t = 0.05 s, then 1e4: the 0.5 ms step is stable in the first mode and
-    not in the second. Refused (fallback off), or run by CVODES (fallback on)."""
+    not in the second. Refused (fallback off), or the second mode run on RK4 with a step
+    within half its stability limit 2.785e-4 s (fallback on), the first at 0.5 ms."""
     s = system(Decay(k=10.0, k_fast=1e4, t_switch=0.05))
     hi = HybridIntegrator(s, 1e-3, integrator="rk4", fallback=False)
     with pytest.raises(RK4Refused, match="stability limit"):
         hi.run(0.1)
     hi = HybridIntegrator(s, 1e-3, integrator="rk4", rtol=1e-10, atol=1e-12)
     r = hi.run(0.1)
-    assert r.stats["integrator"] == "cvodes" and "stability limit" in r.stats["fallback"]
+    assert r.stats["integrator"] == "rk4" and "fallback" not in r.stats
+    assert r.stats["rk4_step_s"] == 5e-4 and r.stats["rk4_step_changes"] == 1
+    assert r.stats["rk4_step_min_s"] <= 0.5 * 2.7853e-4 * 1.0001
     t = r.t
     exact = np.where(t <= 0.05, np.exp(-10 * t), math.exp(-0.5) * np.exp(-1e4 * (t - 0.05)))
     assert np.abs(r.state("decay.x") - exact).max() < 1e-7

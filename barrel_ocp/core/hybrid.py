@@ -270,8 +270,8 @@ class _RK4Fns(_ModeFns):
         funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.resets)]
         if hi.compiled:
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
-            tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split(),
-                            f"n{nsub}"])
+            # (one step compiled, composed nsub times: one library serves every nsub)
+            tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split()])
             lib = fixed_step.compile_functions(funcs, tag, hi.build_stats)
         else:
             lib = None
@@ -388,8 +388,10 @@ class HybridIntegrator:
     compiled : compile the RK4 path's functions with the C compiler (if there is one).
     fallback : False: an RK4 run stops with a NumericalError (RK4Refused) where its
         error estimate exceeds its tolerances, or where its step is above the stability
-        limit at a mode entry; True: CVODES takes over there (those intervals; for a
-        stability or non-finite failure, the whole run).
+        limit at a mode entry; True: CVODES takes over those intervals, a mode entered
+        with the step above its stability limit runs on with a smaller step (at most half
+        the limit; `_Run._check_step`), and a non-finite state hands the whole run to
+        CVODES.
     """
 
     def __init__(self, system: System, dt: float, *, quadratures: dict | None = None,
@@ -671,7 +673,7 @@ class _Run:
 
     def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns, cs, nsub=None):
         self.hi, self.tg, self.p, self.u, self.Ep, self.ns = hi, tg, p, u, Ep, ns
-        self.nsub = nsub    # RK4 steps per output interval, None for CVODES
+        self.nsub = self.nsub0 = nsub    # RK4 steps per output interval, None for CVODES
         self.cs = cs        # column scales of the sensitivities (`_aug_x0`)
         self.n = hi.nominal
         self.events: list[Event] = []
@@ -680,6 +682,7 @@ class _Run:
                       "chunks": 0, "part_calls": 0, "events": 0, "false_alarms": 0}
         if nsub is not None:
             self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_entry_checks": 0,
+                               "rk4_step_changes": 0, "rk4_step_min_s": hi.dt / nsub,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
                                "rk4_half_step_intervals": 0, "rk4_cvodes_chunks": 0,
                                "rk4_cvodes_intervals": 0})
@@ -713,15 +716,42 @@ class _Run:
         xs = xa / self.n
         if Sa is None:
             r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
-            if self.nsub is not None and not np.all(np.isfinite(r["xf"])):
+            if self.nsub is None:
+                return r["xf"].ravel() * self.n
+            if not np.all(np.isfinite(r["xf"])):
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
                                  f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
-            return r["xf"].ravel() * self.n
+            return self._checked_part(fn, ta, tb, xs, pp, ua, r["xf"].ravel()) * self.n
         F = fn.sens("part", self.ns)
         r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
                        p=np.concatenate([pp, self._aug_seeds()]), u=ua)
         xb, Sb = self._aug_split(r["xf"], 1)
         return xb[0], Sb[0]
+
+    def _checked_part(self, fn, ta, tb, xs, pp, ua, coarse):
+        """An RK4 piece between events (scaled states: from xs, the result `coarse`) with
+        the chunks' error test (`_estimate`): integrated again with the half steps, kept
+        within the tolerances, replaced by the half steps' result where that is within
+        them, else by CVODES (or refused, with fallback off)."""
+        fine = self.hi.call(fn.fine, x0=xs, p=pp, u=ua)["xf"].ravel()
+        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
+        err = float(np.sqrt(np.mean(((coarse - fine) * (16 / 15) / w) ** 2)))
+        self.stats["rk4_error_samples"] += 1
+        if err <= 1:
+            self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err)
+            return coarse
+        if err / 16 <= 1:
+            self.stats["rk4_half_step_intervals"] += 1
+            self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err / 16)
+            return fine
+        if not self.hi.fallback:
+            raise RK4Refused(f"rk4: local error {err:.3g} x the tolerances (rtol "
+                             f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) between "
+                             f"t = {ta:.6f} s and {tb:.6f} s with the step "
+                             f"{self.hi.dt / self.nsub:.4g} s")
+        self.stats["rk4_cvodes_intervals"] += 1
+        r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs, p=pp, u=ua)
+        return r["xf"].ravel()
 
     # The augmented (sensitivity) integrators work on S~ = (dx/dq) / nominal * c, column k
     # scaled by c_k = |q_k| for a parameter (1 if q_k = 0), nominal(state) for an initial
@@ -1070,14 +1100,25 @@ class _Run:
         return xp, W - np.outer(f_plus, dtau)
 
     def _check_step(self, t, x, ua):
-        """RK4 at a mode entry: the step must be within the stability limit there."""
+        """RK4 at a mode entry: the step must be within the stability limit there. Above
+        it, the run goes on with the step that `default_nsub` takes for that limit (at most
+        half of it; the same compiled library, composed more times), and back to the
+        run's first step at a later entry where that one is within half the limit; with
+        `fallback` False it stops (RK4Refused)."""
         lim = self.hi.stability_limit(self.mode, t, x, self.p, ua, self.nsub,
                                       step=self.hi.dt / self.nsub)
         self.stats["rk4_entry_checks"] += 1
         if self.hi.dt / self.nsub > lim:
-            raise RK4Refused(f"rk4: the step {self.hi.dt / self.nsub:.4g} s is above the "
-                             f"stability limit {lim:.4g} s on entering mode "
-                             f"{self.hi.system.mode_names(self.mode)} at t = {t:.6f} s")
+            if not self.hi.fallback:
+                raise RK4Refused(f"rk4: the step {self.hi.dt / self.nsub:.4g} s is above the "
+                                 f"stability limit {lim:.4g} s on entering mode "
+                                 f"{self.hi.system.mode_names(self.mode)} at t = {t:.6f} s")
+            self.nsub = self.hi.default_nsub(lim)
+            self.stats["rk4_step_changes"] += 1
+            self.stats["rk4_step_min_s"] = min(self.stats["rk4_step_min_s"], self.hi.dt / self.nsub)
+        elif self.nsub > self.nsub0 and self.hi.dt / self.nsub0 <= fixed_step.STABILITY_MARGIN * lim:
+            self.nsub = self.nsub0
+            self.stats["rk4_step_changes"] += 1
 
     def _estimate(self, fn, k, x, Xc, n):
         """Local error of every `err_stride`-th of the first n intervals of an RK4 chunk
