@@ -12,7 +12,7 @@ import signal
 import numpy as np
 import pytest
 
-from barrel_ocp.cli.main import main
+from barrel_ocp.cli import main
 from barrel_ocp.jobs import sweep as sweep_job
 from barrel_ocp.jobs.sweep import drawn_value, load_spec, make_executor, read_results, sweep
 

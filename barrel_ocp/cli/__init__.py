@@ -1,5 +1,6 @@
 """The command line, one module per sub-command (`simulate`, `identify`, `tune`, `bode`,
-`friction_cases`, `sweep`, `make_valve_data`); `main` parses and dispatches.
+`friction_cases`, `sweep`, `make_valve_data`); `main` (in `commands`) parses and
+dispatches.
 
 `entry_point` is the `barrel-ocp` executable. It is kept light (no numpy, no CasADi) so
 that its SIGINT handler is in place before the sub-commands' imports (about 0.3 s): an
@@ -29,7 +30,7 @@ def entry_point():
         os.environ.setdefault(v, "1")
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, _interrupted_at_start)
-    from .main import main as run
+    from .commands import main as run
     code = run()
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the run is complete: exit with its code
     sys.exit(code)
@@ -37,6 +38,6 @@ def entry_point():
 
 def __getattr__(name):
     if name == "main":
-        from .main import main
+        from .commands import main
         return main
     raise AttributeError(f"module 'barrel_ocp.cli' has no attribute {name!r}")
