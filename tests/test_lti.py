@@ -186,7 +186,11 @@ def assert_margins_match_control(m, sys, f_max_hz, rel_f=1e-5, gm_db=1e-4, pm_de
     agreement is to the grid's resolution."""
     gm, pm, _, wpc, wgc, _ = control.stability_margins(sys, returnall=True)
     pc_hz, gc_hz = np.atleast_1d(wpc) / (2 * np.pi), np.atleast_1d(wgc) / (2 * np.pi)
-    keep_p, keep_g = (pc_hz > 0) & (pc_hz < f_max_hz), (gc_hz > 0) & (gc_hz < f_max_hz)
+    # python-control may return a root at w = 0 up to rounding (3e-15 Hz seen on a loop
+    # with integrators, whose phase tends to -180 deg there): not a crossing
+    f_min_hz = 1e-9 * f_max_hz
+    keep_p = (pc_hz > f_min_hz) & (pc_hz < f_max_hz)
+    keep_g = (gc_hz > f_min_hz) & (gc_hz < f_max_hz)
     assert_allclose(m["pc_f_hz"], np.sort(pc_hz[keep_p]), rtol=rel_f)
     assert_allclose(m["gm_db"], 20 * np.log10(np.atleast_1d(gm)[keep_p][np.argsort(pc_hz[keep_p])]),
                     atol=gm_db)
