@@ -12,6 +12,7 @@ The public API, what the command line's jobs are:
     t = b.tune()                           # optimal gains           -> TuneResult
     c = b.friction_cases()                 # friction test bed       -> FrictionCasesResult
     s = b.sweep("spec.toml")               # Monte Carlo of simulate -> SweepResult
+    e = b.export_fmu("elevation-axis", "axis.fmu", speed_kmh=40)   # FMI 2.0 -> ExportFmuResult
     ax = b.ElevationAxis()                 # the model itself, to run or analyse
 
 Every result has `.summary` (the JSON the command prints), numpy arrays, `.plot()` (a dict
@@ -24,7 +25,8 @@ pandas is installed). The rooms, each depending only on those above it:
     systems/     compositions: elevation axis, plant variants, operating point, test rigs
     data/        valve records, step windows, the synthetic valve
     analysis/    linearisation, frequency responses, fits, modes, margins, metrics
-    jobs/        simulate, identify, tune, linearize, bode, friction_cases, sweep
+    fmu/         FMI 2.0 export of an assembled system (C wrapper, FMI headers)
+    jobs/        simulate, identify, tune, linearize, bode, friction_cases, sweep, export_fmu
     output/      files (JSON, CSV, MAT) and figures
     cli/         one module per sub-command
 
@@ -47,12 +49,14 @@ _API = {
     "bode": "barrel_ocp.jobs.bode",
     "friction_cases": "barrel_ocp.jobs.friction_cases",
     "sweep": "barrel_ocp.jobs.sweep",
+    "export_fmu": "barrel_ocp.jobs.export_fmu",
 }
 
 __all__ = [*_API, "__version__"]
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time `__getattr__` loads them
     from .jobs.bode import bode  # noqa: F401
+    from .jobs.export_fmu import export_fmu  # noqa: F401
     from .jobs.friction_cases import friction_cases  # noqa: F401
     from .jobs.identify import identify  # noqa: F401
     from .jobs.linearize import linearize  # noqa: F401

@@ -161,10 +161,7 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
         _say_once("barrel-ocp: no C compiler found (gcc, cc or $CC): the rk4 integrator runs "
                   "interpreted (about 2-3x slower); install gcc to compile it")
         return None
-    cg = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
-    for F in funcs:
-        cg.add(F)
-    src = cg.dump()
+    src = c_source(funcs, tag)
     flags = CFLAGS if len(src) <= LARGE_SOURCE else ("-O0", *CFLAGS[1:])
     stats["cflags"] = " ".join(flags)
     key = hashlib.sha256("\0".join([src, cc, " ".join(flags), ca.__version__]).encode())
@@ -176,13 +173,9 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
         try:
             d.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=d) as tmp:
-                c, out = Path(tmp) / f"{tag}.c", Path(tmp) / "lib.so"
+                c = Path(tmp) / f"{tag}.c"
                 c.write_text(src)
-                r = subprocess.run([cc, *flags, str(c), "-o", str(out), "-lm"],
-                                   capture_output=True, text=True)
-                if r.returncode != 0:
-                    raise OSError((r.stderr.strip().splitlines() or ["failed"])[-1][:200])
-                os.replace(out, so)
+                build_shared(cc, [c], so, flags)
         except OSError as e:
             _say_once(f"barrel-ocp: compiling with {cc} failed ({e}): the rk4 integrator runs "
                       "interpreted")
@@ -191,3 +184,24 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
     out = [ca.external(F.name(), str(so)) for F in funcs]
     stats["compile_s"] = stats.get("compile_s", 0.0) + time.perf_counter() - t0
     return out
+
+
+def c_source(funcs: list, name: str) -> str:
+    """The C source of the Functions `funcs` (CasADi's CodeGenerator, no header)."""
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    for F in funcs:
+        cg.add(F)
+    return cg.dump()
+
+
+def build_shared(cc: str, sources: list, out: Path, flags=CFLAGS, include=()):
+    """Compile C `sources` into the shared library `out` (written whole: built beside it
+    under a temporary name, then renamed). OSError with the compiler's last line on failure."""
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    cmd = [cc, *flags, *[f"-I{i}" for i in include], *map(str, sources), "-o", str(tmp), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise OSError((r.stderr.strip().splitlines() or ["failed"])[-1][:200])
+    os.replace(tmp, out)

@@ -255,6 +255,10 @@ class ElevationAxis:
         expr = ca.vertcat(*[ca.SX(x0[n]) for n in s.state_names])
         return ca.Function("x0", [s.p], [expr, ca.jacobian(expr, s.p)])
 
+    def initial_state_function(self) -> ca.Function:
+        """x0(p): Function (p) -> the steady initial state (`_initial_state_function`)."""
+        return ca.Function("x0", [self.system.p], [self._x0_fn(self.system.p)[0]])
+
     def initial_state(self, p) -> np.ndarray:
         return np.array(self._x0_fn(p)[0]).ravel()
 
