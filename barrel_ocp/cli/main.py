@@ -17,12 +17,13 @@ import threading
 
 from .. import __version__
 from ..errors import BarrelError, interrupted, reset_interrupt, sigint_handler
-from . import bode, friction_cases, identify, make_valve_data, simulate, solver_output, sweep, tune
+from . import (bode, export_fmu, friction_cases, identify, make_valve_data, simulate,
+               solver_output, sweep, tune)
 
 __all__ = ["build_parser", "main", "entry_point"]
 
 #: Sub-command modules, in the order `--help` lists them.
-COMMANDS = (simulate, identify, tune, bode, friction_cases, sweep, make_valve_data)
+COMMANDS = (simulate, identify, tune, bode, friction_cases, sweep, export_fmu, make_valve_data)
 #: The BLAS/OpenMP thread variables the command line sets (to 1, unless already set).
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -53,7 +54,7 @@ def build_parser():
         before = set(sub.choices)
         mod.register(sub)
         for name in set(sub.choices) - before:
-            _common_flags(sub.choices[name], plots=mod is not make_valve_data)
+            _common_flags(sub.choices[name], plots=mod not in (make_valve_data, export_fmu))
     return p
 
 

@@ -168,7 +168,7 @@ static int change(bo_inst *c, int j, int grazing) {
         return -1;
     }
     if (c->log_events) {
-        snprintf(msg, sizeof msg, "event at t = %.12g s: %s, %s -> %s", c->s.t, m->guard[j],
+        snprintf(msg, sizeof msg, "event at t = %.17g s: %s, %s -> %s", c->s.t, m->guard[j],
                  m->name, BO_MODES[target].name);
         say(c, fmi2OK, "logEvents", msg);
     }
