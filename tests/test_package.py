@@ -148,7 +148,7 @@ print(json.dumps({"changed": changed, "limit": [limit, sys.getrecursionlimit()],
 
 def test_public_api_names_and_their_documentation():
     for name in ("ElevationAxis", "simulate", "identify", "tune", "linearize", "bode",
-                 "friction_cases", "sweep"):
+                 "friction_cases", "sweep", "export_fmu"):
         assert name in barrel_ocp.__all__
         obj = getattr(barrel_ocp, name)
         assert callable(obj) and obj.__doc__ and len(obj.__doc__.strip()) > 40, name
@@ -168,6 +168,9 @@ def test_pyproject_ships_every_subpackage_and_the_data_the_code_reads():
     assert "*.toml" in tool["package-data"]["barrel_ocp.models"]
     assert "*.mat" in tool["package-data"]["barrel_ocp.data"]
     assert (PKG / "data" / "datak.mat").is_file()
+    assert {"c/*.c", "c/*.h"} <= set(tool["package-data"]["barrel_ocp.fmu"])
+    assert {p.name for p in (PKG / "fmu" / "c").iterdir()} >= {
+        "fmu.c", "fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"}
 
 
 def test_the_example_record_loads_from_any_directory(tmp_path, monkeypatch):
@@ -191,13 +194,13 @@ def _run(args, capsys):
 
 
 @pytest.mark.parametrize("command", ["simulate", "identify", "tune", "bode", "friction-cases",
-                                     "sweep", "make-valve-data"])
+                                     "sweep", "export-fmu", "make-valve-data"])
 def test_every_command_has_version_and_quiet(command, capsys):
     code, out, err = _run([command, "--version"], capsys)
     assert code == 0 and out.strip() == f"barrel-ocp {barrel_ocp.__version__}"
     code, out, err = _run([command, "--help"], capsys)
     assert code == 0 and "--quiet" in out
-    if command not in ("tune", "make-valve-data"):
+    if command not in ("tune", "make-valve-data", "export-fmu"):
         assert "--no-plots" in out
 
 
