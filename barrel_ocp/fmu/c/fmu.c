@@ -345,14 +345,18 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     c = (bo_inst *)functions->allocateMemory(1, sizeof(bo_inst));
     if (!c) return NULL;
-    c->w = (casadi_real *)functions->allocateMemory(BO_SZ_W > 0 ? BO_SZ_W : 1, sizeof(casadi_real));
+    c->w = (casadi_real *)functions->allocateMemory(BO_SZ_W, sizeof(casadi_real));
     c->name = (char *)functions->allocateMemory(strlen(instanceName ? instanceName : "") + 1, 1);
-    if (!c->w || !c->name) return NULL;
+    if (!c->w || !c->name) {
+        if (c->w) functions->freeMemory(c->w);
+        if (c->name) functions->freeMemory(c->name);
+        functions->freeMemory(c);
+        return NULL;
+    }
     strcpy(c->name, instanceName ? instanceName : "");
     c->cb = *functions;
     c->type = fmuType;
-    c->log_events = c->log_errors = loggingOn ? 1 : 0;
-    c->log_errors = 1;              /* errors are always reported */
+    c->log_errors = 1;              /* errors are reported unless switched off */
     c->log_events = loggingOn ? 1 : 0;
     c->start_time = 0.0;
     init_state(c);
