@@ -39,11 +39,13 @@ def start_values(case):
     return {v: case[k] for k, v in CASE_VARS.items()}
 
 
-def run(path, kind, case, stop=20.0, rtol=None):
-    """fmpy's run of the FMU: the result and the logged events [(t, guard, before, after)]."""
-    msgs = []
+def run(path, kind, case, stop=20.0, rtol=None, extra=None, msgs=None):
+    """fmpy's run of the FMU: the result and the logged events [(t, guard, before, after)]
+    (every log message appended to `msgs`)."""
+    msgs = [] if msgs is None else msgs
     r = fmpy.simulate_fmu(path, fmi_type=kind, stop_time=stop, output_interval=1e-3,
-                          start_values=start_values(case), relative_tolerance=rtol,
+                          start_values={**start_values(case), **(extra or {})},
+                          relative_tolerance=rtol,
                           output=["theta_r_rad", "omega_r_rad_s", "mode"], debug_logging=True,
                           logger=lambda env, name, st, cat, msg: msgs.append(msg.decode()))
     evs = [EVENT.match(m).groups() for m in msgs if m.startswith("event at")]
@@ -80,6 +82,21 @@ def test_friction_cases_match_the_hybrid_integrator(bed, testbed_fmu, kind, numb
     assert np.allclose([e[0] for e in evs], [e.t for e in ref.events], rtol=0, atol=t_tol)
     th = np.interp(ref.t, r["time"], r["theta_r_rad"])
     np.testing.assert_allclose(th, ref.state("joint.theta_r"), rtol=0, atol=th_tol)
+
+
+def test_rk4_step_shrinks_where_it_is_not_stable(bed, testbed_fmu):
+    """Viscous friction b = 2e4 N m s/rad on J = 1 kg m^2: in slip the eigenvalue is
+    -b/J, so the 0.5 ms step (h b/J = 10) would blow up; on entering slip the FMU takes
+    half of 2.615 J/b instead and matches the hybrid integrator (CVODES)."""
+    case = bed.cases[12]
+    ref = bed.integrator.run(20.0, params={**bed.params(case), "joint.b": 2e4})
+    msgs = []
+    r, evs = run(testbed_fmu, "CoSimulation", case, extra={"joint.b": 2e4}, msgs=msgs)
+    shrunk = [m for m in msgs if m.startswith("rk4: the step 0.0005 s")]
+    assert shrunk and f"runs with {0.5 * 2.615 / 2e4:.4g} s" in shrunk[0]
+    assert [e[1] for e in evs] == [e.guard for e in ref.events] and len(evs) > 5
+    th = np.interp(ref.t, r["time"], r["theta_r_rad"])
+    np.testing.assert_allclose(th, ref.state("joint.theta_r"), rtol=0, atol=1e-9)
 
 
 def slave(path, name):
@@ -191,7 +208,7 @@ def test_axis_matches_simulate(tmp_path):
     assert len(changes) > 3
     th = np.interp(ts["t_s"], r["time"], r["theta_rad"])
     peak = np.abs(ts["theta_rad"]).max()
-    np.testing.assert_allclose(th, ts["theta_rad"], rtol=0, atol=1e-2 * peak)
+    np.testing.assert_allclose(th, ts["theta_rad"], rtol=0, atol=1e-3 * peak)
 
 
 def test_bad_input_is_one_line(tmp_path):

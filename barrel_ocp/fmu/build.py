@@ -7,6 +7,7 @@ C (`fixed_step.c_source`, the fast path's code generation) in sources/model.c:
     bo_m<i>_f    (t, x, p) -> xdot                       the mode's right-hand side
     bo_m<i>_g    (t, x, p) -> g, dg/dt, |dg/dx| nominal   guards, their rates, noise scales
     bo_m<i>_y    (t, x, p) -> outputs                     the named output columns
+    bo_m<i>_jac  (t, x, p) -> d xdot / dx                 for the RK4 stability check
     bo_m<i>_rk4  (x0, [p; t0; h]) -> x(t0 + h)            one RK4 step (`fixed_step.rk4_part`)
     bo_m<i>_r<j> (t, x, p) -> x+                          the reset of guard j
     bo_x0        (p) -> x0                                the initial state
@@ -89,7 +90,7 @@ def _functions(m: FmuModel):
         F = lambda name, outs: ca.Function(f"bo_m{i}_{name}", args, [ca.densify(o) for o in outs],
                                            argn, [f"o{k}" for k in range(len(outs))], opts)
         funcs += [F("f", [xdot]), F("g", [g, ca.densify(gdot), ca.densify(noise)]),
-                  F("y", [y]),
+                  F("y", [y]), F("jac", [ca.jacobian(xdot, x)]),
                   fixed_step.rk4_part(lambda tt, z: fx(tt, z, p), x, p, u, 1, f"bo_m{i}_rk4")]
         resets, targets, names = [], [], []
         for j, ((hi, guard), R) in enumerate(zip(mm.guard_list, mm.resets)):
@@ -141,11 +142,13 @@ def sources(m: FmuModel) -> dict:
          f"#define BO_EVENT_TOL {m.event_tol!r}", f"#define BO_MAX_CHAIN {int(m.max_chain)}",
          f"#define BO_CHATTER_COUNT {int(m.chatter_count)}",
          f"#define BO_CHATTER_WINDOW {m.chatter_window!r}",
+         f"#define BO_SAFE_RADIUS {fixed_step.SAFE_RADIUS!r}",
+         f"#define BO_STABILITY_MARGIN {fixed_step.STABILITY_MARGIN!r}",
          *[f"#define BO_{k.upper()} {max(int(v), 1)}" for k, v in sz.items()],
          "typedef int (*bo_fn)(const casadi_real **arg, casadi_real **res, casadi_int *iw, "
          "casadi_real *w, int mem);",
          "typedef struct {", "    const char *name;", "    int ng;",
-         "    bo_fn f, g, y, rk4;", f"    bo_fn reset[{nga}];", f"    int target[{nga}];",
+         "    bo_fn f, g, y, jac, rk4;", f"    bo_fn reset[{nga}];", f"    int target[{nga}];",
          f"    const char *guard[{nga}];", "} bo_mode;",
          "extern const bo_mode BO_MODES[BO_NMODES];", "extern const bo_fn BO_X0;",
          f"extern const double BO_P_START[{max(npar, 1)}], BO_P_MIN[{max(npar, 1)}], "
@@ -160,7 +163,7 @@ def sources(m: FmuModel) -> dict:
         pad = nga - len(t["resets"])
         rows.append("    {" + ", ".join([
             _c_str(t["name"]), str(t["ng"]), f"bo_m{i}_f", f"bo_m{i}_g", f"bo_m{i}_y",
-            f"bo_m{i}_rk4",
+            f"bo_m{i}_jac", f"bo_m{i}_rk4",
             "{" + ", ".join(t["resets"] + ["0"] * pad) + "}",
             "{" + ", ".join([str(v) for v in t["targets"]] + ["0"] * pad) + "}",
             "{" + ", ".join([_c_str(v) for v in t["guards"]] + ["0"] * pad) + "}"]) + "}")

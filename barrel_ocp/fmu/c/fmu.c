@@ -16,6 +16,12 @@
      a guard that changes sign over a step (or whose cubic Hermite interpolant dips below
      zero) is located by the Illinois method on RK4 steps from the step's start to
      EVENT_TOL; the event is placed EVENT_TOL past the root.
+   - RK4's stability at every mode entry (Co-Simulation): with rho the spectral radius of
+     the Jacobian, a step h with h rho <= SAFE_RADIUS is stable whatever the eigenvalues'
+     directions (fixed_step.py). rho is bounded from above by ||A^(2^6)||^(1/2^6), A the
+     nominal-scaled Jacobian; where BO_STEP is above SAFE_RADIUS / bound the mode runs
+     with STABILITY_MARGIN times that (logged) until the next mode entry. (The project's
+     integrator switches to CVODES there instead.)
    Log messages are passed pre-formatted, without '%' (an importer in Python does not
    expand a format string's arguments). */
 #include <math.h>
@@ -32,6 +38,7 @@ enum { PH_INSTANTIATED, PH_INIT, PH_EVENT, PH_CONT, PH_STEP, PH_TERMINATED, PH_E
 typedef struct {
     unsigned int magic, size;
     double t, x[BO_NX > 0 ? BO_NX : 1], p[BO_NP > 0 ? BO_NP : 1];
+    double h;                                    /* the RK4 step in the current mode */
     int mode;
     int visited[BO_MAX_CHAIN + 2], nvisited;     /* the current event iteration's chain */
     int values_changed;                          /* valuesOfContinuousStatesChanged */
@@ -189,6 +196,57 @@ static int resolve(bo_inst *c, int first) {
 }
 
 /* ---- Co-Simulation: RK4 with event location ------------------------------------------ */
+/* An upper bound on the spectral radius of the Jacobian J (column-major): the infinity
+   norm of A^64 to the power 1/64, A = D^-1 J D with D the nominal values; squarings with
+   rescaling (the log of the scale carried) so that nothing overflows. */
+static double spectral_bound(const double *J) {
+    static const int K = 6;
+    double A[BO_NX * BO_NX + 1], B[BO_NX * BO_NX + 1], logc = 0, s, r;
+    int i, j, k, l, n = BO_NX;
+    for (j = 0; j < n; j++)
+        for (i = 0; i < n; i++) A[i + j * n] = J[i + j * n] * BO_NOMINAL[j] / BO_NOMINAL[i];
+    for (k = 0; k <= K; k++) {
+        s = 0;
+        for (i = 0; i < n * n; i++) s = fmax(s, fabs(A[i]));
+        if (s == 0 || !isfinite(s)) return s;
+        for (i = 0; i < n * n; i++) A[i] /= s;
+        logc += log(s) * ldexp(1.0, -k);        /* A0^(2^k) = A * c^(2^k) */
+        if (k == K) break;
+        for (j = 0; j < n; j++)
+            for (i = 0; i < n; i++) {
+                double v = 0;
+                for (l = 0; l < n; l++) v += A[i + l * n] * A[l + j * n];
+                B[i + j * n] = v;
+            }
+        memcpy(A, B, sizeof(double) * n * n);
+    }
+    r = 0;
+    for (i = 0; i < n; i++) {
+        double row = 0;
+        for (j = 0; j < n; j++) row += fabs(A[i + j * n]);
+        r = fmax(r, row);
+    }
+    return r > 0 ? exp(logc + log(r) * ldexp(1.0, -K)) : 0.0;
+}
+
+/* The RK4 step on entering the current mode at (t, x): BO_STEP, or less where it is not
+   surely stable. */
+static void entry_step(bo_inst *c) {
+    double J[BO_NX * BO_NX + 1], rho, h = BO_STEP;
+    char msg[300];
+    if (BO_NX == 0) return;
+    call(c, BO_MODES[c->s.mode].jac, &c->s.t, c->s.x, c->s.p, J, 0, 0);
+    rho = spectral_bound(J);
+    if (isfinite(rho) && BO_STEP * rho > BO_SAFE_RADIUS) {
+        h = BO_STABILITY_MARGIN * BO_SAFE_RADIUS / rho;
+        snprintf(msg, sizeof msg, "rk4: the step %.4g s is above the stability bound %.4g s "
+                 "on entering mode %s at t = %.9f s; this mode runs with %.4g s", BO_STEP,
+                 BO_SAFE_RADIUS / rho, BO_MODES[c->s.mode].name, c->s.t, h);
+        say(c, fmi2OK, "logEvents", msg);
+    }
+    c->s.h = h;
+}
+
 static double guard_at(bo_inst *c, double ta, const double *xa, double tc, int j, double *xc) {
     double g[BO_NG + 1], gd[BO_NG + 1], tol[BO_NG + 1];
     rk4(c, ta, xa, tc - ta, xc);
@@ -284,9 +342,12 @@ static int step_locate(bo_inst *c, double ta, const double *xa, double tb, doubl
     return jbest;
 }
 
+/* From c->s.t to t_end: equal RK4 steps of at most the mode's step (as the project's
+   integrator divides an output interval), each checked for events; after an event the
+   step runs on from the event to the end of its grid interval. */
 static fmi2Status advance(bo_inst *c, double t_end) {
-    double H = t_end - c->s.t, xb[BO_NX + 1], xe[BO_NX + 1], te, tk;
-    long n = (long)ceil(H / BO_STEP * (1 - 1e-12)), k;
+    double H = t_end - c->s.t, xb[BO_NX + 1], xe[BO_NX + 1], te, tk, tb;
+    long n = (long)ceil(H / c->s.h * (1 - 1e-12)), k;
     char msg[300];
     double t0 = c->s.t, hh;
     if (n < 1) n = 1;
@@ -294,20 +355,23 @@ static fmi2Status advance(bo_inst *c, double t_end) {
     for (k = 1; k <= n; k++) {
         tk = (k == n) ? t_end : t0 + k * hh;
         while (c->s.t < tk) {
-            int j = step_locate(c, c->s.t, c->s.x, tk, xb, &te, xe);
+            int j, last = c->s.t + c->s.h * (1 + 1e-12) >= tk;
+            tb = last ? tk : c->s.t + c->s.h;   /* a step shrunk at a mode entry */
+            j = step_locate(c, c->s.t, c->s.x, tb, xb, &te, xe);
             if (j == -2) {
                 snprintf(msg, sizeof msg, "rk4: non-finite state between t = %.6f s and "
-                         "%.6f s in mode %s", c->s.t, tk, BO_MODES[c->s.mode].name);
+                         "%.6f s in mode %s", c->s.t, tb, BO_MODES[c->s.mode].name);
                 return fail(c, msg);
             }
             if (j < 0) {
                 memcpy(c->s.x, xb, sizeof(double) * BO_NX);
-                c->s.t = tk;
-                break;
+                c->s.t = tb;
+                continue;
             }
             memcpy(c->s.x, xe, sizeof(double) * BO_NX);
             c->s.t = te;
             if (resolve(c, j) < 0) return fmi2Error;
+            entry_step(c);
         }
     }
     return fmi2OK;
@@ -321,6 +385,7 @@ static void init_state(bo_inst *c) {
     memcpy(c->s.p, BO_P_START, sizeof(double) * BO_NP);
     c->s.mode = BO_INITIAL_MODE;
     c->s.t = c->start_time;
+    c->s.h = BO_STEP;
     c->s.phase = PH_INSTANTIATED;
 }
 
@@ -415,6 +480,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     c->s.t = c->start_time;
     /* Entry checks at the start: a guard already past its threshold fires now. */
     if (resolve(c, -1) < 0) return fmi2Error;
+    if (c->type == fmi2CoSimulation) entry_step(c);
     chain_start(c);              /* the importer's first event iteration follows */
     c->s.values_changed = 0;
     c->s.phase = (c->type == fmi2ModelExchange) ? PH_EVENT : PH_STEP;
@@ -708,6 +774,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
     if (c->s.entry_pending) {       /* after a parameter change */
         c->s.entry_pending = 0;
         if (resolve(c, -1) < 0) return fmi2Error;
+        entry_step(c);
     }
     return advance(c, t + h);
 }
