@@ -108,8 +108,30 @@ def slave(path, name):
     return fmu, vr, md
 
 
+LOG = []
+_CB = []
+
+
+def callbacks():
+    """Callbacks for FMU2Slave.instantiate that live as long as the module, their log
+    messages in LOG. (fmpy's logger proxy keeps the logger last given to simulate_fmu in
+    a global, which those runs leave dangling: its default callbacks then crash.)"""
+    from ctypes import byref
+    from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+    from fmpy.logging import addLoggerProxy
+    if not _CB:
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda env, n, st, cat, msg: LOG.append(msg.decode()))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        _CB.append(cb)
+    addLoggerProxy(byref(_CB[0]))
+    return _CB[0]
+
+
 def start(fmu, vr, values):
-    fmu.instantiate()
+    fmu.instantiate(callbacks=callbacks())
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.setReal([vr[k] for k in values], list(values.values()))
@@ -184,12 +206,15 @@ def test_instances_interleaved_and_state_restored(bed, testbed_fmu):
 
 
 def test_guid_is_checked(testbed_fmu):
+    """An instance asked for with another GUID is refused, with a message saying why."""
     md = fmpy.read_model_description(testbed_fmu)
     fmu = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}",
                     unzipDirectory=fmpy.extract(testbed_fmu),
                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
-    with pytest.raises(Exception):
-        fmu.instantiate()
+    LOG.clear()
+    with pytest.raises(Exception, match="instantiate"):
+        fmu.instantiate(callbacks=callbacks())
+    assert len(LOG) == 1 and "GUID does not match" in LOG[0] and md.guid in LOG[0]
 
 
 def test_axis_matches_simulate(tmp_path):
