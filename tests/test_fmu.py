@@ -204,6 +204,46 @@ def test_instances_interleaved_and_state_restored(bed, testbed_fmu):
         f.freeInstance()
 
 
+def test_model_exchange_one_mode_change_per_new_discrete_states(testbed_fmu):
+    """Stuck at 0.25 s under 5 N m (T_s = 1 N m) with the angle set past the upper stop:
+    the first fmi2NewDiscreteStates breaks away (slip+), the second hits the stop (its
+    reset puts theta_r on the stop at rest), the third has nothing left to do; the states
+    changed, and say so until the next event mode. A guard already violated at a
+    completed step asks for an event."""
+    from ctypes import POINTER, c_double
+    from fmpy.fmi2 import FMU2Model
+    md = fmpy.read_model_description(testbed_fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=fmpy.extract(testbed_fmu),
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="me")
+    fmu.instantiate(callbacks=callbacks())
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["torque.A_T"], vr["torque.f_T"]], [5.0, 1.0])
+    fmu.exitInitializationMode()
+    needed, _, _, changed, _, _ = fmu.newDiscreteStates()
+    assert not needed and not changed
+    fmu.enterContinuousTimeMode()
+    theta_max = fmu.getReal([vr["joint.theta_max"]])[0]
+    fmu.setTime(0.25)
+    x = np.array([theta_max + 0.1, 0.0])
+    fmu.setContinuousStates(x.ctypes.data_as(POINTER(c_double)), 2)
+    enter, _ = fmu.completedIntegratorStep()
+    assert enter                                  # breakaway+ already violated
+    fmu.enterEventMode()
+    steps = []
+    for _ in range(3):
+        needed, _, _, changed, _, _ = fmu.newDiscreteStates()
+        steps.append((fmu.getInteger([0])[0], needed, changed))
+    assert steps == [(2, True, True), (4, True, True), (4, False, True)]
+    assert fmu.getReal([vr["joint.theta_r"], vr["joint.omega_r"]]) == [theta_max, 0.0]
+    fmu.enterEventMode()
+    needed, _, _, changed, _, _ = fmu.newDiscreteStates()
+    assert not needed and not changed
+    fmu.terminate()
+    fmu.freeInstance()
+
+
 def test_guid_is_checked(testbed_fmu):
     """An instance asked for with another GUID is refused, with a message saying why."""
     md = fmpy.read_model_description(testbed_fmu)
