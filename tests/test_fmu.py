@@ -8,7 +8,7 @@ import pytest
 
 from barrel_ocp.core import fixed_step
 from barrel_ocp.errors import InputError
-from barrel_ocp.fmu.build import unit_exponents
+from barrel_ocp.fmu.build import derivative_unit, unit_exponents
 from barrel_ocp.jobs.export_fmu import export_fmu
 from barrel_ocp.systems import friction_testbed
 
@@ -288,4 +288,7 @@ def test_unit_exponents():
     """Units as SI base-unit exponents: a torque per rate, a flow per pressure."""
     assert unit_exponents("N m s/rad") == {"kg": 1, "m": 2, "s": -1, "rad": -1}
     assert unit_exponents("m^3/(s Pa)") == {"m": 4, "kg": -1, "s": 1}
+    assert unit_exponents("1/s^2") == {"s": -2}
     assert unit_exponents("1") is None and unit_exponents("m per rad/s") is None
+    assert [derivative_unit(u) for u in ("rad", "rad/s", "Pa", "", "m/s^2")] == \
+        ["rad/s", "rad/s^2", "Pa/s", "1/s", "m/s^3"]

@@ -200,12 +200,25 @@ def unit_exponents(unit: str) -> dict | None:
     out: dict = {}
     for part, sign in ((m.group(1), 1), (m.group(3) or m.group(2) or "", -1)):
         for tok in part.split():
+            if tok == "1":          # '1/s': a numerator of one
+                continue
             mt = re.fullmatch(r"([A-Za-z]+)(?:\^(-?[0-9]+))?", tok)
             if not mt or mt.group(1) not in _BASE:
                 return None
             for b, e in _BASE[mt.group(1)].items():
                 out[b] = out.get(b, 0) + sign * e * int(mt.group(2) or 1)
     return {k: v for k, v in out.items() if v} or None
+
+
+def derivative_unit(unit: str) -> str:
+    """The unit of a time derivative: 'rad' -> 'rad/s', 'm/s' -> 'm/s^2', '' -> '1/s'."""
+    u = unit.strip()
+    if u in ("", "1"):
+        return "1/s"
+    m = re.fullmatch(r"(.+)/s(?:\^([0-9]+))?", u)
+    if m:
+        return f"{m.group(1)}/s^{int(m.group(2) or 1) + 1}"
+    return u + "/s" if "/" not in u else ""
 
 
 # ---- model description -------------------------------------------------------------------------
@@ -230,7 +243,9 @@ def model_description(m: FmuModel, guid: str) -> str:
             ET.SubElement(sf, "File", {"name": f})
     out_units = {col: u for col, (_, u) in m.outputs.items()}
     units = {}
-    for u in [s.var_by_name[n].unit for n in s.state_names + s.param_names] + list(out_units.values()):
+    for u in ([s.var_by_name[n].unit for n in s.state_names + s.param_names]
+              + [derivative_unit(s.var_by_name[n].unit) for n in s.state_names]
+              + list(out_units.values())):
         e = unit_exponents(u or "")
         if e:
             units[u] = e
@@ -263,7 +278,7 @@ def model_description(m: FmuModel, guid: str) -> str:
                           {"unit": unit_of(v.unit), "nominal": repr(float(s.nominal[k]))}))
     for k, n in enumerate(s.state_names):
         v = s.var_by_name[n]
-        du = f"{v.unit}/s" if v.unit else "1/s"
+        du = derivative_unit(v.unit)
         ders.append(var(f"der({n})", {"valueReference": str(nx + k), "causality": "local",
                                       "variability": "continuous"},
                         {"derivative": str(states[k]), "unit": unit_of(du)}))
