@@ -323,6 +323,9 @@ def write_fmu(m: FmuModel, out, compile=True) -> dict:
         raise InputError(f"--out {out}: an FMU's file name ends in .fmu")
     if not m.identifier.isidentifier():
         raise InputError(f"model identifier {m.identifier!r} is not a C identifier")
+    if m.system.input_names:
+        raise InputError(f"the system has inputs ({', '.join(m.system.input_names)}); the FMU "
+                         "export handles systems without inputs only")
     src = sources(m)
     pkg = resources.files("barrel_ocp.fmu") / "c"
     static = {n: (pkg / n).read_text() for n in ("fmu.c", *HEADERS)}
