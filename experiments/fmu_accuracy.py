@@ -4,6 +4,7 @@ elevation axis at 40 km/h for 20 s in Co-Simulation and Model Exchange (fmpy's C
 against `simulate --speed 40`. Needs fmpy and a C compiler.
 
     python experiments/fmu_accuracy.py          # about 20 s
+    python experiments/fmu_accuracy.py --iso    # and the axis on an ISO 8608 road, 5 s
 
 Prints, per case, the event counts, whether the event sequences (guard, mode before and
 after) agree, the largest event-time and theta_r differences; for the axis the peak
@@ -77,10 +78,28 @@ def axis(d: Path):
               f"{len(evs)} events, the same mode sequence: {fseq == seq}")
 
 
+def iso_road(d: Path, road="iso8608:C:1", T=5.0):
+    path = d / "iso.fmu"
+    export_fmu("elevation-axis", path, speed_kmh=40, road=road)
+    s = simulate(40, T, road=road)
+    ref = [(e.guard, e.mode_before, e.mode_after) for e in s.result.events]
+    r, evs = fmu_run(path, "CoSimulation", T, outputs=("theta_rad",))
+    dt = max([abs(a[0] - b.t) for a, b in zip(evs, s.result.events)] or [0.0])
+    ts = s.timeseries()
+    pk = float(np.abs(ts["theta_rad"][ts["t_s"] >= 2]).max())
+    pf = float(np.abs(r["theta_rad"][r["time"] >= 2]).max())
+    print(f"elevation axis, 40 km/h, {road}, {T:g} s: {len(ref)} events, the same sequence: "
+          f"{[e[1:] for e in evs] == ref}, event times within {dt:.2g} s, peak |theta| after "
+          f"2 s {pk:.6e} rad, FMU {(pf / pk - 1) * 100:+.4f} %; simulate's CVODES intervals "
+          f"{s.summary['solver'].get('rk4_cvodes_intervals')}")
+
+
 def main():
     with tempfile.TemporaryDirectory() as tmp:
         testbed(Path(tmp))
         axis(Path(tmp))
+        if "--iso" in sys.argv[1:]:
+            iso_road(Path(tmp))
     return 0
 
 
