@@ -244,6 +244,28 @@ def test_model_exchange_one_mode_change_per_new_discrete_states(testbed_fmu):
     fmu.freeInstance()
 
 
+def test_parameter_relations_are_checked(testbed_fmu):
+    """T_s may not be below T_c: refused at initialisation and when set between steps,
+    with a message naming both."""
+    fmu, vr, _ = slave(testbed_fmu, "rel")
+    LOG.clear()
+    fmu.instantiate(callbacks=callbacks())
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["joint.T_c"]], [2.0])              # T_s stays 1 N m
+    with pytest.raises(Exception):
+        fmu.exitInitializationMode()
+    assert "joint.T_s must not be below joint.T_c (short by 1)" in LOG[-1]
+    fmu.freeInstance()
+    fmu, vr, _ = slave(testbed_fmu, "rel2")
+    start(fmu, vr, {"joint.T_c": 0.5})
+    fmu.doStep(0.0, 1e-3)
+    with pytest.raises(Exception):
+        fmu.setReal([vr["joint.T_c"]], [3.0])
+    assert "joint.T_s must not be below joint.T_c" in LOG[-1]
+    fmu.freeInstance()
+
+
 def test_guid_is_checked(testbed_fmu):
     """An instance asked for with another GUID is refused, with a message saying why."""
     md = fmpy.read_model_description(testbed_fmu)

@@ -47,7 +47,9 @@ class FmuModel:
     """What to export. `params`: start values (in `system.param_names` order); `fixed`:
     {parameter: why} for parameters derived at export (declared variability="fixed");
     `x0`: Function (p) -> initial state; `outputs`: {column name: (model variable, unit)};
-    `step`: the Co-Simulation RK4 step [s]; the event rules' numbers as in
+    `step`: the Co-Simulation RK4 step [s]; `checks`: [(SX in system.p, message)], each
+    to be >= 0 at initialisation and after a parameter change (the parameters' `at_least`
+    relations are added to them); the event rules' numbers as in
     `HybridIntegrator` (atol on nominal-scaled states, event_tol [s], ...)."""
 
     system: System
@@ -58,6 +60,7 @@ class FmuModel:
     outputs: dict
     step: float
     fixed: dict = field(default_factory=dict)
+    checks: list = field(default_factory=list)
     atol: float = 1e-9
     event_tol: float = 1e-10
     max_chain: int = 8
@@ -104,7 +107,22 @@ def _functions(m: FmuModel):
         table.append({"name": s.mode_names(mode), "ng": g.shape[0], "resets": resets,
                       "targets": targets, "guards": names})
     funcs.append(ca.Function("bo_x0", [p], [ca.densify(m.x0(p))], ["p"], ["x0"], {"cse": True}))
+    checks = parameter_checks(m)
+    c = ca.vertcat(*[e for e, _ in checks]) if checks else ca.SX(1, 1)
+    funcs.append(ca.Function("bo_checks", [p], [ca.densify(c)], ["p"], ["c"], {"cse": True}))
     return funcs, table, modes
+
+
+def parameter_checks(m: FmuModel) -> list:
+    """[(SX >= 0 required, message)]: the parameters' `at_least` relations, then m.checks."""
+    s = m.system
+    out = []
+    for n in s.param_names:
+        low = s.var_by_name[n].at_least
+        if low is not None:
+            ln = f"{low.fragment.path}.{low.name}" if low.fragment.path else low.name
+            out.append((s.var_by_name[n].sym - low.sym, f"{n} must not be below {ln}"))
+    return out + list(m.checks)
 
 
 def _c_str(s: str) -> str:
@@ -138,6 +156,7 @@ def sources(m: FmuModel) -> dict:
          f"#define BO_NX {nx}", f"#define BO_NP {npar}", f"#define BO_NY {ny}",
          f"#define BO_NG {ng}", f"#define BO_NMODES {len(modes)}",
          f"#define BO_INITIAL_MODE {modes.index(s.initial_mode)}",
+         f"#define BO_NCHECK {len(parameter_checks(m))}",
          f"#define BO_STEP {m.step!r}", f"#define BO_ATOL {m.atol!r}",
          f"#define BO_EVENT_TOL {m.event_tol!r}", f"#define BO_MAX_CHAIN {int(m.max_chain)}",
          f"#define BO_CHATTER_COUNT {int(m.chatter_count)}",
@@ -150,7 +169,8 @@ def sources(m: FmuModel) -> dict:
          "typedef struct {", "    const char *name;", "    int ng;",
          "    bo_fn f, g, y, jac, rk4;", f"    bo_fn reset[{nga}];", f"    int target[{nga}];",
          f"    const char *guard[{nga}];", "} bo_mode;",
-         "extern const bo_mode BO_MODES[BO_NMODES];", "extern const bo_fn BO_X0;",
+         "extern const bo_mode BO_MODES[BO_NMODES];", "extern const bo_fn BO_X0, BO_CHECKS;",
+         "extern const char *const BO_CHECK_MSG[];",
          f"extern const double BO_P_START[{max(npar, 1)}], BO_P_MIN[{max(npar, 1)}], "
          f"BO_P_MAX[{max(npar, 1)}], BO_NOMINAL[{max(nx, 1)}];",
          f"extern const int BO_P_TUNABLE[{max(npar, 1)}];",
@@ -168,7 +188,8 @@ def sources(m: FmuModel) -> dict:
             "{" + ", ".join([str(v) for v in t["targets"]] + ["0"] * pad) + "}",
             "{" + ", ".join([_c_str(v) for v in t["guards"]] + ["0"] * pad) + "}"]) + "}")
     c.append("const bo_mode BO_MODES[BO_NMODES] = {\n" + ",\n".join(rows) + "\n};\n")
-    c.append("const bo_fn BO_X0 = bo_x0;\n")
+    c.append("const bo_fn BO_X0 = bo_x0;\nconst bo_fn BO_CHECKS = bo_checks;\n")
+    c.append(_c_array("char *const", "BO_CHECK_MSG", [t for _, t in parameter_checks(m)], _c_str))
     bounds = [s.var_by_name[n].bounds for n in s.param_names]
     c.append(_c_array("double", "BO_P_START", list(m.params), _c_num))
     c.append(_c_array("double", "BO_P_MIN", [b[0] for b in bounds], _c_num))

@@ -105,11 +105,17 @@ def _axis(model, speed_kmh, road, hull, dff, dither, gains):
     if axis.dff == "derived":
         for k in axis.gff_derived["params"]:
             fixed[k] = "a coefficient of the derived disturbance feed-forward, fitted at export"
+    P = lambda n: s.var_by_name[n].sym
+    th0 = axis.initial_state_function()(s.p)[s.state_names.index("joint.theta_r")]
+    beyond = ("the road pitches the hull so far at t = 0 that the barrel cannot start on "
+              "target: theta_r(0) is beyond joint.theta_{}; use a gentler road")
+    checks = [(th0 - P("joint.theta_min"), beyond.format("min")),
+              (P("joint.theta_max") - th0, beyond.format("max"))]
     hi = axis.integrator
     name = f"elevation axis at {speed_kmh:g} km/h on the {axis.describe_road()['kind']} road"
     return FmuModel(s, "barrel_ocp_elevation_axis", f"barrel-ocp: {name}", p,
                     axis.initial_state_function(), AXIS_OUTPUTS, fixed_step.DEFAULT_STEP_S,
-                    fixed, atol=hi.solver_opts["abstol"], event_tol=hi.event_tol,
+                    fixed, checks, atol=hi.solver_opts["abstol"], event_tol=hi.event_tol,
                     max_chain=hi.max_chain, chatter_count=hi.chatter_count,
                     chatter_window=hi.chatter_window, stop_time=20.0, output_step=axis.dt)
 

@@ -393,6 +393,22 @@ static void initial_state(bo_inst *c) {
     call(c, BO_X0, c->s.p, 0, 0, c->s.x, 0, 0);
 }
 
+/* The relations the parameters must keep (generated: each value >= 0). */
+static int check_parameters(bo_inst *c, const char *where) {
+    double v[BO_NCHECK + 1];
+    char msg[400];
+    int k;
+    if (BO_NCHECK == 0) return 0;
+    call(c, BO_CHECKS, c->s.p, 0, 0, v, 0, 0);
+    for (k = 0; k < BO_NCHECK; k++)
+        if (!(v[k] >= 0)) {
+            snprintf(msg, sizeof msg, "%s: %s (short by %g)", where, BO_CHECK_MSG[k], -v[k]);
+            fail(c, msg);
+            return -1;
+        }
+    return 0;
+}
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation,
                               const fmi2CallbackFunctions *functions, fmi2Boolean visible,
@@ -473,6 +489,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component comp) {
 fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     bo_inst *c = (bo_inst *)comp;
     if (c->s.phase != PH_INIT) return fail(c, "fmi2ExitInitializationMode: not in initialization mode");
+    if (check_parameters(c, "fmi2ExitInitializationMode") < 0) return fmi2Error;
     initial_state(c);
     if (!all_finite(c->s.x, BO_NX)) return fail(c, "fmi2ExitInitializationMode: the initial "
                                                    "state x0(p) is not finite; check the parameters");
@@ -554,8 +571,10 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         }
         c->s.p[r - VR_PAR] = value[i];
     }
-    if (c->s.phase == PH_STEP || c->s.phase == PH_EVENT || c->s.phase == PH_CONT)
+    if (c->s.phase == PH_STEP || c->s.phase == PH_EVENT || c->s.phase == PH_CONT) {
+        if (check_parameters(c, "fmi2SetReal") < 0) return fmi2Error;
         c->s.entry_pending = 1;     /* a parameter change may put a guard past zero */
+    }
     return fmi2OK;
 }
 
