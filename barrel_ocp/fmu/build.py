@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import re
-import shutil
 import tempfile
 import time
 import xml.etree.ElementTree as ET
@@ -344,6 +343,8 @@ def write_fmu(m: FmuModel, out, compile=True) -> dict:
         raise InputError(f"--out {out}: an FMU's file name ends in .fmu")
     if not m.identifier.isidentifier():
         raise InputError(f"model identifier {m.identifier!r} is not a C identifier")
+    if not out.parent.is_dir():
+        raise InputError(f"--out {out}: the directory {out.parent} does not exist")
     if m.system.input_names:
         raise InputError(f"the system has inputs ({', '.join(m.system.input_names)}); the FMU "
                          "export handles systems without inputs only")
@@ -367,16 +368,17 @@ def write_fmu(m: FmuModel, out, compile=True) -> dict:
         so = None
         if compile:
             so = _compile(d / "sources", m.identifier, src, static, info)
-        if not out.parent.exists():
-            raise InputError(f"--out {out}: the directory {out.parent} does not exist")
-        part = out.with_name(f".{out.name}.part")
-        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("modelDescription.xml", md)
-            for n in sorted({**src, **static}):
-                z.write(d / "sources" / n, f"sources/{n}")
-            if so is not None:
-                z.write(so, f"binaries/linux64/{m.identifier}.so")
-        part.replace(out)
+        part = out.with_name(f".{out.name}.part")   # the FMU appears whole or not at all
+        try:
+            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr("modelDescription.xml", md)
+                for n in sorted({**src, **static}):
+                    z.write(d / "sources" / n, f"sources/{n}")
+                if so is not None:
+                    z.write(so, f"binaries/linux64/{m.identifier}.so")
+            part.replace(out)
+        finally:
+            part.unlink(missing_ok=True)
     return info
 
 
@@ -398,8 +400,8 @@ def _compile(srcdir: Path, identifier: str, src: dict, static: dict, info: dict)
     so = cache / f"fmu_{identifier}_{key}.so"
     info["library_reused"] = so.exists()
     if not so.exists():
-        cache.mkdir(parents=True, exist_ok=True)
         try:
+            cache.mkdir(parents=True, exist_ok=True)
             fixed_step.build_shared(cc, [srcdir / "fmu.c", srcdir / "model.c"], so, flags,
                                     include=[srcdir])
         except OSError as e:
