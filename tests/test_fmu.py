@@ -306,6 +306,23 @@ def test_bad_input_is_one_line(tmp_path):
         export_fmu("elevation-axis", tmp_path / "a.fmu", speed_kmh=40, step=0.01)
 
 
+def test_command_line(bed, tmp_path, capsys):
+    import json
+    from barrel_ocp.cli.main import main
+    out = tmp_path / "bed.fmu"
+    assert main(["export-fmu", "--system", "friction-testbed", "--case", "13", "--out", str(out),
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["compiled"] and summary["guid"] == fmpy.read_model_description(str(out)).guid
+    md = {v.name: v for v in fmpy.read_model_description(str(out)).modelVariables}
+    for k, v in start_values(bed.cases[12]).items():      # case 13's excitation
+        assert float(md[k].start) == v
+    assert main(["export-fmu", "--system", "friction-testbed", "--case", "99", "--out",
+                 str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--case 99" in err and err.count("\n") == 1
+
+
 def test_unit_exponents():
     """Units as SI base-unit exponents: a torque per rate, a flow per pressure."""
     assert unit_exponents("N m s/rad") == {"kg": 1, "m": 2, "s": -1, "rad": -1}

@@ -393,6 +393,11 @@ static void initial_state(bo_inst *c) {
     call(c, BO_X0, c->s.p, 0, 0, c->s.x, 0, 0);
 }
 
+/* Before initialisation ends the states are x0(p) of the parameters set so far. */
+static void sync_initial(bo_inst *c) {
+    if (c->s.phase == PH_INIT || c->s.phase == PH_INSTANTIATED) initial_state(c);
+}
+
 /* The relations the parameters must keep (generated: each value >= 0). */
 static int check_parameters(bo_inst *c, const char *where) {
     double v[BO_NCHECK + 1];
@@ -736,6 +741,7 @@ fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_
 fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real dx[], size_t nx) {
     bo_inst *c = (bo_inst *)comp;
     if (nx != BO_NX) return fail(c, "fmi2GetDerivatives: wrong number of states");
+    sync_initial(c);
     rhs(c, c->s.t, c->s.x, dx);
     return fmi2OK;
 }
@@ -746,6 +752,7 @@ fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real z[], size_t ni) {
     size_t j;
     int ng;
     if (ni != BO_NG) return fail(c, "fmi2GetEventIndicators: wrong number of indicators");
+    sync_initial(c);
     ng = guards(c, c->s.t, c->s.x, g, gd, tol);
     for (j = 0; j < ni; j++) z[j] = ((int)j < ng) ? g[j] + tol[j] : 1.0;
     return fmi2OK;
@@ -754,6 +761,7 @@ fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real z[], size_t ni) {
 fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) {
     bo_inst *c = (bo_inst *)comp;
     if (nx != BO_NX) return fail(c, "fmi2GetContinuousStates: wrong number of states");
+    sync_initial(c);
     memcpy(x, c->s.x, sizeof(double) * BO_NX);
     return fmi2OK;
 }
