@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.config.model_file import shipped
 
 KEYS = {"A_T", "f_T", "A_D", "f_D", "max_abs_theta_r_deg", "reached_stop", "mode_changes",

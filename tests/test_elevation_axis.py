@@ -22,7 +22,7 @@ import pytest
 from barrel_ocp.errors import InputError
 import scipy.io
 
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.jobs.simulate import simulate
 from barrel_ocp.systems.elevation_axis import ElevationAxis, friction_impulse
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 import barrel_ocp
-from barrel_ocp.cli.main import main  # (barrel_ocp.cli.main is also the submodule)
+from barrel_ocp.cli.main import main
 
 PKG = Path(barrel_ocp.__file__).resolve().parent
 REPO = PKG.parent

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.config.model_file import shipped
 
 MODEL = shipped("elevation_axis").read_text(encoding="utf-8")

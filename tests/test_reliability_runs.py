@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.components.road import CsvRoad
 from barrel_ocp.components.valve import P_ATM
 from barrel_ocp.errors import InputError

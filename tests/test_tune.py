@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.core import Fragment, HybridIntegrator, assemble
 from barrel_ocp.config.model_file import load_model, write_toml
 from barrel_ocp.config.gains import read_gains

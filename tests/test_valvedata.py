@@ -12,7 +12,7 @@ import scipy.io
 from scipy.optimize import brentq
 
 from barrel_ocp import data as vd
-from barrel_ocp.cli import main
+from barrel_ocp.cli.main import main
 from barrel_ocp.config import thesis
 from barrel_ocp.errors import InputError
 
