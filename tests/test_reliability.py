@@ -3,7 +3,7 @@ run ends with exit 2 (bad input) or 3 (numerical trouble), exactly one line on s
 names the problem and the file or option, no traceback, no output written (no out
 directory, not even an empty one) and the input files unchanged.
 
-The cases run `barrel_ocp.cli.main` in-process from a scratch directory; each is refused
+The cases run `barrel_ocp.cli.main` (the function) in-process from a scratch directory; each is refused
 before any integration, so they are quick."""
 from __future__ import annotations
 
