@@ -7,7 +7,7 @@ import numpy as np
 
 from ..config.thesis import STABILISER_CLASSES_MIL
 
-__all__ = ["MIL", "stabilization", "stabiliser_class", "step_response"]
+__all__ = ["MIL", "stabilization", "stabiliser_class", "step_response", "rate_spectrum"]
 
 MIL = 2 * math.pi / 6400          # 1 mil [rad]
 
@@ -23,6 +23,28 @@ def stabilization(t, error_rad, settle_s=2.0) -> dict:
     peak, rms = float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2)))
     return {"peak_mrad": peak * 1e3, "rms_mrad": rms * 1e3, "peak_mil": peak / MIL,
             "rms_mil": rms / MIL, "settle_s": float(settle_s)}
+
+
+def rate_spectrum(t, rate, settle_s=2.0, split_hz=3.0) -> dict:
+    """Where the power of a rate signal (the hull's pitch rate) lies: its power spectral
+    density after `settle_s` by Welch's method (scipy.signal.welch, 2 s Hann segments,
+    mean removed), the fraction of the power below `split_hz` and the median frequency
+    (half the power below it)."""
+    import scipy.signal
+    t, w = np.asarray(t), np.asarray(rate)
+    sel = t >= t[0] + settle_s - 1e-12
+    w = w[sel]
+    fs = 1.0 / float(np.median(np.diff(t)))
+    f, pxx = scipy.signal.welch(w, fs, nperseg=min(len(w), int(round(2 * fs))))
+    cum = np.cumsum(pxx)
+    total = float(cum[-1])
+    if not total > 0:
+        return {"fraction_below": 0.0, "split_hz": split_hz, "median_hz": 0.0, "f_hz": f,
+                "psd": pxx}
+    below = float(np.sum(pxx[f < split_hz]) / total)
+    median = float(f[np.searchsorted(cum, 0.5 * total)])
+    return {"fraction_below": below, "split_hz": float(split_hz), "median_hz": median,
+            "f_hz": f, "psd": pxx}
 
 
 def stabiliser_class(peak_mil: float) -> str:

@@ -16,7 +16,8 @@ Profiles (all have `height(s)`, `evaluate(s_array)`, `describe()`, `to_dict()`,
     BumpRoad      one smooth (C3) bump, zero outside
     ISO8608Road   seeded harmonic superposition of an ISO 8608 class A-H
     CsvRoad       user data (distance_m, height_m), smooth quintic B-spline
-Hulls: PointContactHull (the thesis's), RigidHull (contact length L_c, project choice 4.6 m).
+Hulls: PointContactHull (the thesis's), RigidHull (contact length L_c, project choice 4.6 m),
+SuspendedHull (bounce and pitch on torsion bars: `barrel_ocp.components.suspension`).
 
 About 570 lines, one domain: the four profiles, the two hulls, the motion they make and
 the fragment that carries it are read together (a profile is only meaningful through a
@@ -364,8 +365,11 @@ def check_csv_pitch(profile: "CsvRoad", hull: "Hull"):
     judged on the rows (point contact: slope between rows; rigid hull: the rise between
     rows L_c apart, linearly interpolated), naming the file, the place and the limit."""
     d, h = profile.distance, profile.height_m
-    if isinstance(hull, RigidHull) and not _is_symbolic(hull.contact_length_m):
-        L = float(hull.contact_length_m)
+    rigid = isinstance(hull, RigidHull) and not _is_symbolic(hull.contact_length_m)
+    if rigid or (isinstance(hull, SuspendedHull) and hull.spec is not None):
+        # the suspended hull: judged as a rigid hull over its first to last station
+        L = float(hull.contact_length_m) if rigid else \
+            float(hull.spec.spacing * (hull.spec.stations - 1))
         s = np.union1d(d, d - L)
         rise = np.interp(s + L, d, h) - np.interp(s, d, h)
         k = int(np.argmax(np.abs(rise)))
@@ -480,6 +484,32 @@ class RigidHull(Hull):
         return {"kind": self.kind, "contact_length_m": _jsonable(self.contact_length_m)}
 
 
+class SuspendedHull(Hull):
+    """The pitch-plane tracked-vehicle hull on torsion-bar suspension
+    (`barrel_ocp.components.suspension`): its motion is a dynamic response with states,
+    not a function of the road alone, so `pitch_and_height` does not apply. `spec`: a
+    SuspensionSpec, or None until the axis reads the model file's [suspension] table."""
+
+    kind = "suspended"
+
+    def __init__(self, spec=None):
+        self.spec = spec
+
+    def pitch_and_height(self, profile, x):
+        raise InputError("the suspended hull has states; its motion comes from simulating it")
+
+    def describe(self):
+        return "suspended hull (bounce and pitch on torsion bars and dampers)"
+
+    def to_dict(self):
+        d = {"kind": self.kind}
+        if self.spec is not None:
+            from .suspension import modes
+            d["suspension"] = self.spec.to_dict()
+            d["linearised"] = modes(self.spec)
+        return d
+
+
 def hull_motion(profile: RoadProfile, hull: Hull, speed_m_s, t) -> dict:
     """Hull motion as exact SX expressions of time `t` (thesis (2.27)-(2.28)).
 
@@ -534,7 +564,7 @@ def sine_amplitude_for_peak_hull_rate(peak_rate_rad_s, speed_m_s, wavelength_m=1
 
 ROAD_FORMS = ("sine[:AMPLITUDE_M[:WAVELENGTH_M]]", "bump[:HEIGHT_M[:LENGTH_M[:START_M]]]",
               "iso8608:CLASS[:SEED] (CLASS A..H)", "csv:FILE")
-HULL_FORMS = ("point", "rigid", "rigid:LENGTH_M")
+HULL_FORMS = ("point", "rigid", "rigid:LENGTH_M", "suspended")
 
 
 def _floats(spec, fields, forms):
@@ -584,10 +614,13 @@ def parse_road(spec: str, hull=None):
 
 
 def parse_hull(spec: str) -> Hull:
-    """Parse a CLI hull string: `point`, `rigid` (L_c = 4.6 m) or `rigid:LENGTH_M`."""
+    """Parse a CLI hull string: `point`, `rigid` (L_c = 4.6 m), `rigid:LENGTH_M` or
+    `suspended` (its parameters: the model file's [suspension] table)."""
     text = str(spec).strip()
     head, sep, rest = text.partition(":")
     head = head.lower()
+    if head == "suspended" and not sep:
+        return SuspendedHull()
     if head == "point" and not sep:
         return PointContactHull()
     if head == "rigid" and not sep:
@@ -619,6 +652,13 @@ def road_source(name="road", profile=None, hull=None):
     from ..core import SIGNAL
     from ..core import time as t
     from .mechanics import MotionSource
+
+    if isinstance(hull, SuspendedHull):
+        from .suspension import suspended_hull
+        if hull.spec is None:
+            raise InputError("suspended hull: no suspension parameters (the model file's "
+                             "[suspension] table)")
+        return suspended_hull(name, profile, hull.spec, SineRoad)
 
     def motion(frag):
         v = frag.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))

@@ -49,6 +49,7 @@ SCHEMA = {
     "run": {"duration_s": "num:1e-3:1e5", "dt_s": "num:1e-6:1"},
     "cases": [{"A_T": "num", "f_T": "num", "A_D": "num", "f_D": "num", "source": "str",
                "name": "str"}],
+    "suspension": "table",
     "gains": "table", "meta": "table",
 }
 

@@ -156,6 +156,8 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "dff": axis.dff if axis.values["controller.k_dff"] != 0 else "none",
         "metrics": metrics.stabilization(res.t, _error(res), settle),
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
+        "hull_rate_spectrum": {k: v for k, v in metrics.rate_spectrum(
+            res.t, res.value("road.omega"), settle).items() if k not in ("f_hz", "psd")},
         "pressures": chamber_pressures(res, threshold),
         "k_s_mm_per_rad_s": axis.values["controller.k_s"] * 1e3,
         "gains": gains_of(axis), "build_s": build_s, "wall_s": wall_s,
@@ -212,5 +214,11 @@ def timeseries(res) -> dict:
     vals = res.values(list(SERIES.values()))
     for i, k in enumerate(SERIES):
         cols[k] = vals[:, i]
-    cols["mode"] = [res.system.mode_names(res.modes[k]).split("=")[1] for k in res.mode_index]
+    cols["mode"] = [res.modes[k][_joint(res.system)] for k in res.mode_index]
     return cols
+
+
+def _joint(system) -> int:
+    """Index of the trunnion joint in the system's mode tuples (the suspended hull's
+    wheel stations are hybrid too)."""
+    return [f.name for f in system.hybrid].index("joint")

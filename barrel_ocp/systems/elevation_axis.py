@@ -20,7 +20,8 @@ from ..components.controller import (CascadeController, Reference, controller_in
 from ..components.crank import SliderCrank, check_geometry, crank_kinematics
 from ..components.cylinder import Cylinder, check_mixture
 from ..components.mechanics import Inertia, TrunnionJoint, Unbalance
-from ..components.road import parse_road, road_source
+from ..components.road import SineRoad, SuspendedHull, parse_road, road_source
+from ..components.suspension import read_suspension, static_state
 from ..components.sensors import AngleSensor, Gyro, LoadPressure, gyro_initial_state
 from ..components.valve import ServoValve, orifice_flows, valve_gain
 from ..core import Fragment, HybridIntegrator, assemble
@@ -142,7 +143,20 @@ class ElevationAxis:
         self.dff = dff or opt.get("dff", "thesis")
         if self.dff not in DFF_CHOICES:
             raise InputError(f"dff = {self.dff!r}; allowed: {', '.join(DFF_CHOICES)}")
-        profile, hull_obj = parse_road(self.road_spec, None if hull_spec == "default" else hull_spec)
+        # [suspension] is read (and checked) whenever the file has it; the suspended hull
+        # needs it.
+        g = self.model.params.get("unbalance.g", (9.81, None))[0]
+        self.suspension = read_suspension(self.model, g) if "suspension" in self.model.data \
+            else None
+        hull_arg = None if hull_spec == "default" else hull_spec
+        if hull_arg is not None and not hasattr(hull_arg, "kind"):
+            from ..components.road import parse_hull
+            hull_arg = parse_hull(hull_arg)
+        if isinstance(hull_arg, SuspendedHull) and hull_arg.spec is None:
+            if self.suspension is None:
+                read_suspension(self.model, g)         # names the missing table
+            hull_arg = SuspendedHull(self.suspension)
+        profile, hull_obj = parse_road(self.road_spec, hull_arg)
         sine = profile.kind == "sine"
         sine_vals = {}
         if sine:       # the sine's numbers are model parameters (so they stay symbolic)
@@ -157,8 +171,10 @@ class ElevationAxis:
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
             raise InputError(f"{self.model.path}: [nominal]: {e}") from None
+        hull_vals = hull_obj.spec.values("road") if isinstance(hull_obj, SuspendedHull) else {}
         vals = self.model.values_for(self.system, computed=("controller.k_s", *sine_vals,
-                                                             *(overrides or {})))
+                                                             *hull_vals, *(overrides or {})))
+        vals.update(hull_vals)
         vals.update(sine_vals)
         vals.update(overrides or {})
         if not dither:
@@ -228,7 +244,13 @@ class ElevationAxis:
         P = {n: s.var_by_name[n].sym for n in s.param_names}
         mm = s.mode_model(s.initial_mode)
         vals = mm.exprs["values"]
-        at0 = lambda name: ca.substitute(vals[s.value_names.index(name)], tsym, 0.0)
+        x0 = self._hull_initial_state(P)
+        hx = [s.var_by_name[n].sym for n in x0]
+        hv = [ca.SX(v) for v in x0.values()]
+
+        def at0(name):
+            e = ca.substitute(vals[s.value_names.index(name)], tsym, 0.0)
+            return ca.substitute([e], hx, hv)[0] if hx else e
         th_h, w_h = at0("road.theta"), at0("road.omega")
         al_h, a_n = at0("road.alpha"), at0("road.a_n")
         th_r = -th_h                                       # barrel on target: theta = 0
@@ -240,8 +262,8 @@ class ElevationAxis:
         pb = ps - pa                                       # p_a + p_b = p_s
         x3, v3 = dither_initial_spool(P["valve.K"], P["valve.T"], P["controller.dither_amp"],
                                       P["controller.dither_hz"])
-        x0 = {"joint.theta_r": th_r, "joint.omega_r": 0.0, "cylinder.p_a": pa,
-              "cylinder.p_b": pb, "valve.x3": x3, "valve.v3": v3}
+        x0.update({"joint.theta_r": th_r, "joint.omega_r": 0.0, "cylinder.p_a": pa,
+                   "cylinder.p_b": pb, "valve.x3": x3, "valve.v3": v3})
         for g in ("gyro_barrel", "gyro_hull"):
             x0.update(gyro_initial_state(w_h, al_h, P[f"{g}.wn"], P[f"{g}.zeta"], prefix=g))
         # The controller sees the gyros' readings (which lag a ramping rate), not the truth.
@@ -254,6 +276,25 @@ class ElevationAxis:
             raise InputError(f"initial state: no rule for states {missing}")
         expr = ca.vertcat(*[ca.SX(x0[n]) for n in s.state_names])
         return ca.Function("x0", [s.p], [expr, ca.jacobian(expr, s.p)])
+
+    def _hull_initial_state(self, P) -> dict:
+        """The suspended hull's states at t = 0 (none for the other hulls): at rest on the
+        road heights under its wheels, moving with the road's rates there (the quasi-static
+        motion), so that it starts without a transient of its own beyond the dynamic one."""
+        if not isinstance(self.hull, SuspendedHull):
+            return {}
+        spec = self.hull.spec
+        prof = self.profile if self.profile is not None else \
+            SineRoad(P["road.amplitude"], P["road.wavelength"])
+        n = spec.stations
+        x = [P[f"road.body.x{i}"] for i in range(1, n + 1)]
+        tt = ca.SX.sym("t0")
+        r = [prof.height(P["road.speed"] * tt + (xi - x[-1])) for xi in x]
+        r0 = [ca.substitute(ri, tt, 0.0) for ri in r]
+        rd0 = [ca.substitute(ca.jacobian(ri, tt), tt, 0.0) for ri in r]
+        z, th = static_state(spec, r0)
+        w, q = static_state(spec, rd0, weight=False)
+        return {"road.body.z": z, "road.body.w_z": w, "road.body.theta": th, "road.body.q": q}
 
     def initial_state(self, p) -> np.ndarray:
         return np.array(self._x0_fn(p)[0]).ravel()

@@ -63,7 +63,7 @@ def states(res):
     ax[1, 1].set_ylabel("pressure [bar]")
     ax[2, 0].plot(t, v("cylinder.F") / 1e3, label="actuator force")
     ax[2, 0].set_ylabel("force [kN]")
-    names = [res.system.mode_names(m).split("=")[1] for m in res.modes]
+    names = [m[_joint(res.system)] for m in res.modes]
     order = ["stop-", "slip-", "stick", "slip+", "stop+"]
     idx = np.array([order.index(names[k]) for k in res.mode_index])
     ax[2, 1].step(t, idx, where="post")
@@ -77,3 +77,9 @@ def states(res):
         a.set_xlabel("time [s]")
     fig.tight_layout()
     return fig
+
+
+def _joint(system) -> int:
+    """Index of the trunnion joint in the system's mode tuples (the suspended hull's
+    wheel stations are hybrid too)."""
+    return [f.name for f in system.hybrid].index("joint")

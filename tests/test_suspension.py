@@ -1,0 +1,122 @@
+"""The suspended hull (components/suspension.py): static sag, the linearised bounce and
+pitch frequencies against the hand 2-DOF result, and the wheel-travel stops."""
+import dataclasses
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from barrel_ocp.components.road import BumpRoad, SineRoad
+from barrel_ocp.components.suspension import modes, read_suspension, suspended_hull
+from barrel_ocp.config.model_file import load_model
+from barrel_ocp.core import ROTATIONAL, SIGNAL, Fragment, HybridIntegrator, assemble
+from barrel_ocp.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return read_suspension(load_model("elevation_axis"))
+
+
+def hull_system(spec, profile=None):
+    """The hull alone: its port read by a probe that takes no torque."""
+    top = Fragment("top")
+    hull = top.add(suspended_hull("road", profile, spec, SineRoad))
+    probe = top.add(Fragment("probe"))
+    f = probe.port("flange", ROTATIONAL)
+    probe.equation(f.tau, "no load")
+    a, k = probe.port("a_n", SIGNAL), probe.port("kappa", SIGNAL)
+    top.connect(hull.ports["flange"], f)
+    top.connect(hull.ports["a_n"], a)
+    top.connect(hull.ports["kappa"], k)
+    return assemble(top)
+
+
+def params(system, spec, speed=5.0):
+    vals = spec.values("road")
+    vals.update({"road.speed": speed, "road.amplitude": 0.0, "road.wavelength": 100.0})
+    return system.param_vector(vals)
+
+
+def x0_of(system, **kw):
+    x = np.zeros(len(system.state_names))
+    for k, v in kw.items():
+        x[system.state_names.index(f"road.body.{k}")] = v
+    return x
+
+
+def test_static_sag_is_weight_over_total_rate(spec):
+    s = hull_system(spec)
+    sag = spec.sprung_mass * spec.g / (spec.stations * spec.sides * spec.wheel_rate)
+    r = HybridIntegrator(s, 0.01, rtol=1e-10, atol=1e-12).run(
+        15.0, x0=x0_of(s, z=-0.8 * sag, theta=0.01), params=params(s, spec))
+    assert not r.events                       # within travel: every station in contact
+    z, th = r.value("road.body.z"), r.value("road.body.theta")
+    np.testing.assert_allclose(z[-1], -sag, rtol=1e-6)
+    assert abs(th[-1]) < 1e-8
+    np.testing.assert_allclose(spec.static_compression(), sag, rtol=1e-12)
+
+
+def test_linearised_frequencies_match_hand_two_dof(spec):
+    x = spec.positions()
+    k = spec.sides * spec.wheel_rate
+    # undamped: bounce and pitch decouple (stations symmetric about the centre of mass)
+    f_b = math.sqrt(spec.stations * k / spec.sprung_mass) / (2 * math.pi)
+    f_p = math.sqrt(k * np.sum(x**2) / spec.pitch_inertia) / (2 * math.pi)
+    for sp in (dataclasses.replace(spec, damped=()), spec):
+        s = hull_system(sp)
+        mm = s.mode_model()
+        from barrel_ocp.core import time as t
+        A = ca.Function("A", [t, s.x, s.p], [ca.jacobian(mm.exprs["xdot"], s.x)])
+        sag = sp.static_compression()
+        lam = np.linalg.eigvals(np.array(A(0.0, x0_of(s, z=-sag), params(s, sp))))
+        lam = lam[lam.imag > 0]
+        got = sorted(np.abs(lam) / (2 * math.pi))
+        ref = sorted(m["frequency_hz"] for m in modes(sp)["modes"])
+        np.testing.assert_allclose(got, ref, rtol=1e-9)
+        zeta = sorted(-lam.real / np.abs(lam))
+        np.testing.assert_allclose(zeta, sorted(m["damping_ratio"] for m in modes(sp)["modes"]),
+                                   rtol=1e-9, atol=1e-12)
+        if not sp.damped:
+            np.testing.assert_allclose(got, sorted([f_b, f_p]), rtol=1e-9)
+            assert max(zeta) < 1e-12
+        else:
+            assert min(zeta) > 0.1
+
+
+def test_wheel_stop_engages_when_travel_is_exceeded(spec):
+    # A 0.4 m bump 1 m long at 20 km/h: the wheel passes it in 0.18 s, far quicker than
+    # the hull responds, so the front station's compression rises past its 0.28 m jounce
+    # travel; on a 0.2 m bump it stays within travel.
+    v = 20 / 3.6
+    hits = {}
+    for h in (0.2, 0.4):
+        s = hull_system(spec, BumpRoad(h, 1.0, 6.0))
+        sag = spec.static_compression()
+        r = HybridIntegrator(s, 1e-3, rtol=1e-9, atol=1e-11).run(
+            1.5, x0=x0_of(s, z=-sag), params=params(s, spec, v))
+        hits[h] = [e for e in r.events if e.guard == "road.wheel1.jounce_stop"]
+        if hits[h]:
+            e = hits[h][0]
+            i = s.state_names
+            z = e.x_before[i.index("road.body.z")]
+            th = e.x_before[i.index("road.body.theta")]
+            y = BumpRoad(h, 1.0, 6.0).evaluate(v * e.t + spec.positions()[0] - spec.positions()[-1])
+            c = y - (z + spec.positions()[0] * math.sin(th))
+            np.testing.assert_allclose(c, sag + spec.jounce_travel, atol=1e-7)
+            c_max = r.value("road.wheel1.c").max()
+            assert c_max > sag + spec.jounce_travel
+    assert not hits[0.2] and hits[0.4]
+
+
+def test_bad_suspension_table_is_refused(tmp_path):
+    text = load_model("elevation_axis").path
+    src = open(text).read().replace("rebound_travel = { value = 100.0", "rebound_travel = { value = 300.0")
+    p = tmp_path / "m.toml"
+    p.write_text(src)
+    with pytest.raises(InputError, match="rebound_travel"):
+        read_suspension(load_model(str(p)))
+    p.write_text(src.replace("stop_rate =", "stop_rat ="))
+    with pytest.raises(InputError, match="did you mean 'stop_rate'"):
+        read_suspension(load_model(str(p)))
