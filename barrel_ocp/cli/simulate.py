@@ -25,8 +25,8 @@ def register(sub):
     s.add_argument("--compare-dff", action="store_true",
                    help="also run without disturbance feed-forward and compare")
     s.add_argument("--no-dither", action="store_true", help="switch the valve dither off")
-    s.add_argument("--hull", default=None, help="point | rigid[:LENGTH_M] (default: the model "
-                   "file's options.hull; shipped: point on the sine road, rigid 4.6 m otherwise)")
+    s.add_argument("--hull", default=None, help="point | rigid[:LENGTH_M] | suspended (default: the model "
+                   "file's options.hull; shipped: point on the sine road, rigid 4.6 m otherwise; suspended: the model file's [suspension])")
     s.add_argument("--gains", default=None, metavar="FILE",
                    help="controller gains TOML ([gains] table, as tune writes)")
     s.add_argument("--settle", type=float, default=None, metavar="S",

@@ -34,7 +34,7 @@ DIMENSIONLESS = ("", "1", "-")
 #: (an array of tables). Names outside it are refused, naming the nearest valid one.
 #: Values of the tune and friction-case tables are checked where they are read.
 _CASE = {"name": "str", "speed_kmh": "num", "duration_s": "num", "peak_hull_rate": "num",
-         "weight": "num"}
+         "weight": "num", "road": "str", "hull": "str"}
 SCHEMA = {
     "model": {"name": "str", "description": "str"},
     "options": {"road": "str", "hull": "str", "dff": "str", "dff_pole_rad_s": "num:1e-3:1e7",
@@ -45,7 +45,7 @@ SCHEMA = {
              "constraints": {"overshoot_max": "num", "min_damping": "num", "spool_limit": "bool"},
              "step": {"height_rad": "num", "time_s": "num", "rise_s": "num",
                       "duration_s": "num", "weight": "num"},
-             "bounds": "table", "cases": [_CASE]},
+             "bounds": "table", "cases": [_CASE], "robust": "table"},
     "run": {"duration_s": "num:1e-3:1e5", "dt_s": "num:1e-6:1"},
     "cases": [{"A_T": "num", "f_T": "num", "A_D": "num", "f_D": "num", "source": "str",
                "name": "str"}],

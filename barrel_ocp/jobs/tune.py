@@ -48,6 +48,9 @@ PEAK_SCALE = 1e-5                          # [rad] unit of the smooth peak error
 #: actuator's torque by T_c (systems.elevation_axis.friction_impulse), 'model' = the model
 #: file's value (0, off, in the shipped file).
 FRICTION_FF_STARTS = ("physical", "model")
+#: Parameters whose spread the damping constraint may be made robust to (tune.robust):
+#: the oil's bulk modulus, the barrel's inertia and the Coulomb friction.
+ROBUST_PARAMETERS = ("cylinder.beta", "barrel.J", "joint.T_c")
 
 
 @dataclass
@@ -57,6 +60,8 @@ class RoadCase:
     duration_s: float
     peak_hull_rate: float | None = None
     weight: float = 1.0
+    road: str | None = None          # None: the model's sine road; else a --road string
+    hull: str | None = None          # None: the road's default hull; else a --hull string
 
 
 @dataclass
@@ -84,6 +89,7 @@ class Objective:
     peak_weight: float = 1.0
     friction_ff_start: str = "physical"
     source: str = ""
+    robust: dict = field(default_factory=dict)   # {parameter: relative spread} of the damping
 
 
 def load_objective(model_path="elevation_axis", objective_path=None) -> Objective:
@@ -109,10 +115,21 @@ def load_objective(model_path="elevation_axis", objective_path=None) -> Objectiv
         if not isinstance(c, dict) or "speed_kmh" not in c:
             raise InputError(f"{where}: {ctx[:-1]} needs name, speed_kmh, duration_s")
         phr = c.get("peak_hull_rate")
+        road, hull = c.get("road"), c.get("hull")
+        if road is not None:
+            from ..components.road import parse_road
+            try:
+                profile, _ = parse_road(road, hull)
+            except InputError as e:
+                raise InputError(f"{where}: {ctx}road/hull: {e}") from None
+            if phr is not None and profile.kind != "sine":
+                raise InputError(f"{where}: {ctx}peak_hull_rate needs the sine road, not {road!r}")
+        elif hull is not None:
+            raise InputError(f"{where}: {ctx}hull needs a road (e.g. road = \"iso8608:C:1\")")
         cases.append(RoadCase(str(c.get("name", f"case{i}")), num(c, "speed_kmh", lo=1e-3, hi=100, ctx=ctx),
                               num(c, "duration_s", 20.0, lo=0.5, hi=600, ctx=ctx),
                               None if phr is None else num(c, "peak_hull_rate", lo=1e-9, ctx=ctx),
-                              num(c, "weight", 1.0, lo=0, ctx=ctx)))
+                              num(c, "weight", 1.0, lo=0, ctx=ctx), road, hull))
     if not cases:
         raise InputError(f"{where}: [tune] has no road cases ([[tune.cases]])")
     st = t.get("step", {})
@@ -137,13 +154,19 @@ def load_objective(model_path="elevation_axis", objective_path=None) -> Objectiv
     if ffs not in FRICTION_FF_STARTS:
         raise InputError(f"{where}: tune.friction_ff_start = {ffs!r}; allowed: "
                          f"{', '.join(FRICTION_FF_STARTS)}")
+    robust = {}
+    for k, v in t.get("robust", {}).items():
+        if k not in ROBUST_PARAMETERS:
+            raise InputError(f"{where}: tune.robust: {k!r} cannot be spread; allowed: "
+                             f"{', '.join(ROBUST_PARAMETERS)}")
+        robust[k] = num(t["robust"], k, lo=0, hi=0.9, ctx="tune.robust.")
     return Objective(cases, step, bounds, list(free),
                      num(con, "overshoot_max", 0.15, lo=0, hi=10, ctx="tune.constraints."),
                      num(con, "min_damping", 0.05, lo=-1, hi=1, ctx="tune.constraints."),
                      bool(con.get("spool_limit", True)), bool(t.get("dither", False)),
                      num(t, "rtol", 1e-7, lo=1e-12, hi=1e-2), num(t, "atol", 1e-9, lo=1e-14, hi=1e-2),
                      num(t, "ks_rho", 400.0, lo=1, hi=1e6), num(t, "peak_weight", 1.0, lo=0),
-                     ffs, where)
+                     ffs, where, robust)
 
 
 def check_free(free, bounds, where):
@@ -196,6 +219,9 @@ class Evaluator:
         # Sensitivity columns scaled by the search range (a gain may sit at 0).
         self.sens_scale = {f"controller.{k}": hi - lo for k, (lo, hi) in objective.bounds.items()}
         self.road = ElevationAxis(model, road="sine", quadratures=quad_road, **kw)
+        self._axes = {}
+        self._make = lambda road, hull: ElevationAxis(model, road=road, hull=hull,
+                                                      quadratures=quad_road, **kw)
         self.stepax = ElevationAxis(model, road="sine", reference="step", quadratures=quad_step,
                                     overrides={"reference.step_rad": st.height_rad,
                                                "reference.step_time_s": st.time_s,
@@ -205,8 +231,17 @@ class Evaluator:
     def overrides(self, gains: dict) -> dict:
         return {f"controller.{k}": v for k, v in gains.items()}
 
+    def axis_of(self, case: RoadCase):
+        """The case's axis: the sine road's, or one built for its road and hull (cached)."""
+        if case.road is None:
+            return self.road
+        key = (case.road, case.hull)
+        if key not in self._axes:
+            self._axes[key] = self._make(*key)
+        return self._axes[key]
+
     def road_case(self, case: RoadCase, gains: dict, free, grad=True):
-        ax = self.road
+        ax = self.axis_of(case)
         ov = self.overrides(gains)
         ov["road.speed"] = case.speed_kmh / 3.6
         if case.peak_hull_rate is not None:
@@ -259,15 +294,35 @@ class Damping:
     at the static operating point, Coulomb friction off, valve gain the mean of its
     raising and lowering branches), with the exact gradient from the eigenvectors."""
 
-    def __init__(self, axis):
+    def __init__(self, axis, robust=None):
+        """`robust`: {parameter: relative spread s}: the damping is the least over the
+        nominal model and every corner of the spreads (each parameter at (1 +- s) times
+        its value), so the constraint holds on all of them (multi-model). The nominal
+        loop is linearised with Coulomb friction off (LINEAR_OVERRIDES); a variant of
+        joint.T_c linearises the slipping joint with its Coulomb torque (1 +- s) T_c on,
+        which moves the operating point's pressures."""
         self.axis = axis
+        import itertools
+        names = sorted(robust or {})
+        self.variants = [{}] + [
+            {n: axis.values[n] * (1 + sgn * robust[n]) for n, sgn in zip(names, signs)}
+            for signs in itertools.product((-1, 1), repeat=len(names))] if names else [{}]
+
+    def per_variant(self, gains) -> list:
+        """[(variant overrides, min damping)] at `gains`."""
+        from ..analysis.closed_loop import closed_loop_damping_of
+        ov = {f"controller.{k}": v for k, v in gains.items()}
+        return [(var, closed_loop_damping_of(self.axis, {**ov, **var})["min_damping"])
+                for var in self.variants]
 
     def min_damping(self, gains, free=None):
-        """(zeta_min, f_hz, gradient w.r.t. the `free` gains or None, zero modes)."""
+        """(zeta_min, f_hz, gradient w.r.t. the `free` gains or None, zero modes), the
+        least over the variants."""
         from ..analysis.closed_loop import closed_loop, closed_loop_damping_of
         ov = {f"controller.{k}": v for k, v in gains.items()}
         wrt = [f"controller.{k}" for k in free] if free else None
-        r = closed_loop_damping_of(self.axis, ov, wrt)
+        rs = [closed_loop_damping_of(self.axis, {**ov, **var}, wrt) for var in self.variants]
+        r = min(rs, key=lambda x: x["min_damping"])
         grad = np.array([r["grad"][q] for q in wrt]) if wrt else None
         zero = [(z["name"], z["abs_rad_s"]) for z in closed_loop(self.axis).modal(ov)["zero_modes"]] \
             if free else []
@@ -433,7 +488,7 @@ class Tuner:
         self.eager = eager
         self.workers = workers or min(os.cpu_count() or 1, len(objective.cases) + 1)
         ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
-        self.damping = Damping(axis)
+        self.damping = Damping(axis, objective.robust)
         self.executor = executor
         self.pool = (ctx.Pool(self.workers, _init_worker, (model, objective))
                      if self.workers > 1 and executor is None else None)
@@ -836,6 +891,8 @@ def tune(model="elevation_axis", objective=None, start=None, free=None, max_iter
                          _step_row(ev0["step"]), _step_row(ev["step"]),
                          {"min_damping": ev["zeta"], "least_damped_hz": ev["zeta_hz"],
                           "min_damping_initial": ev0["zeta"],
+                          "variants": [{"overrides": var, "min_damping": z}
+                                       for var, z in tuner.damping.per_variant(gains)],
                           "constraints": dict(zip(tuner.constraint_names, map(float, ev["c"]))),
                           "zero_modes_excluded": [{"state": n, "abs_eig": a} for n, a in ev["zero_modes"]]},
                          gc, bool(np.all(ev["c"] >= -KKT_TOL["feasibility"])), message, k, rule,
@@ -868,7 +925,8 @@ def _problem_record(model, obj, g0, max_iter, ftol, workers) -> dict:
 
 
 def _case_row(case, r):
-    return {"name": case.name, "speed_kmh": case.speed_kmh, "peak_mrad": r["metrics"]["peak_mrad"],
+    return {"name": case.name, "speed_kmh": case.speed_kmh, "road": case.road or "sine",
+            "hull": case.hull or "default", "peak_mrad": r["metrics"]["peak_mrad"],
             "rms_mrad": r["metrics"]["rms_mrad"], "spool_ratio": r["spool"], "ise": r["ise"]}
 
 
