@@ -120,3 +120,25 @@ def test_bad_suspension_table_is_refused(tmp_path):
     p.write_text(src.replace("stop_rate =", "stop_rat ="))
     with pytest.raises(InputError, match="did you mean 'stop_rate'"):
         read_suspension(load_model(str(p)))
+
+
+def test_gyro_noise_has_its_angle_random_walk_and_bias_instability():
+    """The noise realisation's two IEEE 952 terms: the integrated white part spreads as
+    N sqrt(T); the flicker part's Allan deviation sits at 0.664 B; a seed repeats."""
+    from barrel_ocp.components.sensors import GyroNoise
+    N, B, dt = 3.6e-5, 4.8e-6, 1e-3
+    t = np.arange(0.0, 60.0, dt)
+    ratios, allan = [], []
+    for seed in (0, 1):
+        n = GyroNoise(seed)
+        th = np.cumsum(n.evaluate(t, N, 0.0)) * dt
+        k = int(1.0 / dt)
+        ratios.append(np.std(th[k:] - th[:-k]) / (N * 1.0))
+        avg = n.evaluate(t, 0.0, B).reshape(-1, k).mean(axis=1)     # 1 s averages
+        allan.append(np.sqrt(0.5 * np.mean(np.diff(avg) ** 2)) / B)
+    np.testing.assert_allclose(np.mean(ratios), 1.0, rtol=0.05)
+    np.testing.assert_allclose(np.mean(allan), math.sqrt(2 * math.log(2) / math.pi), rtol=0.2)
+    np.testing.assert_array_equal(GyroNoise(4).evaluate(t[:100], N, B),
+                                  GyroNoise(4).evaluate(t[:100], N, B))
+    assert not np.array_equal(GyroNoise(4).evaluate(t[:100], N, B),
+                              GyroNoise(5).evaluate(t[:100], N, B))

@@ -10,7 +10,10 @@ transient (see there).
 """
 from __future__ import annotations
 
+import math
+
 import casadi as ca
+import numpy as np
 
 from ..core import HYDRAULIC, ROTATIONAL, SIGNAL, Fragment
 
@@ -18,11 +21,60 @@ POS = (0.0, float("inf"))
 STRICT_POS = (5e-324, float("inf"))   # > 0: the smallest positive double is allowed
 
 
+class GyroNoise:
+    """A seeded realisation of a rate gyro's noise n(t) [rad/s] per unit of its two
+    coefficients (IEEE Std 952 noise terms of a rate sensor):
+
+      angle random walk N [rad/sqrt(s)]: white rate noise, one-sided PSD 2 N^2 (the
+        standard's two-sided N^2), so the integrated angle spreads as N sqrt(t);
+      bias instability B [rad/s]: flicker rate noise, one-sided PSD (B^2 / pi) / f (the
+        standard's two-sided (B^2 / 2 pi) / f), whose Allan deviation floor is
+        sqrt(2 ln 2 / pi) B = 0.664 B.
+
+    Both by harmonic superposition (as the ISO 8608 road): `n_harmonics` lines in bins
+    with geometrically spaced edges over [f_min, f_max] Hz, each at its bin's geometric
+    centre with amplitude sqrt(2 S(f_i) df_i) and a phase uniform on [0, 2 pi), drawn
+    from numpy.random.default_rng(seed) (white and flicker with their own phases).
+    f_max (default 300 Hz) lies beyond the gyro's 30 Hz bandwidth, which filters what
+    is above; below f_min (default 0.01 Hz, a 100 s period) the flicker is left out.
+    `expr(t, N, B)` is n(t) as a casadi expression (N, B may be parameters)."""
+
+    def __init__(self, seed, f_min=0.01, f_max=300.0, n_harmonics=400):
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            from ..errors import InputError
+            raise InputError(f"gyro noise: seed = {seed!r} must be an integer >= 0")
+        self.seed = int(seed)
+        edges = np.geomspace(f_min, f_max, n_harmonics + 1)
+        self.f = np.sqrt(edges[:-1] * edges[1:])
+        df = np.diff(edges)
+        rng = np.random.default_rng(self.seed)
+        self.phase_w = rng.uniform(0, 2 * math.pi, n_harmonics)
+        self.phase_b = rng.uniform(0, 2 * math.pi, n_harmonics)
+        self.amp_w = np.sqrt(2 * 2.0 * df)                        # per N: S = 2 N^2
+        self.amp_b = np.sqrt(2 * df / (math.pi * self.f))         # per B: S = B^2/(pi f)
+
+    def expr(self, t, arw, bias):
+        w = 2 * math.pi * ca.DM(self.f) * t
+        white = ca.dot(ca.DM(self.amp_w), ca.sin(w + ca.DM(self.phase_w)))
+        flick = ca.dot(ca.DM(self.amp_b), ca.sin(w + ca.DM(self.phase_b)))
+        return arw * white + bias * flick
+
+    def evaluate(self, t, arw, bias) -> np.ndarray:
+        """n(t) [rad/s] on a numpy array of times (for tests and plots)."""
+        w = 2 * math.pi * np.outer(np.asarray(t, float), self.f)
+        return (arw * np.sin(w + self.phase_w) @ self.amp_w
+                + bias * np.sin(w + self.phase_b) @ self.amp_b)
+
+
 class Gyro(Fragment):
     """Rate gyroscope measuring the absolute rate `w` of the flange it is attached to,
     through the second-order low pass (thesis Section 3.1, Appendix 3)
 
-        G(s) = wn^2 / (s^2 + 2 zeta wn s + wn^2),   y'' + 2 zeta wn y' + wn^2 y = wn^2 w.
+        G(s) = wn^2 / (s^2 + 2 zeta wn s + wn^2),   y'' + 2 zeta wn y' + wn^2 y = wn^2 (w + n(t)).
+
+    n(t) is the gyro's noise, off (0) unless `noise` (a GyroNoise) is given: its angle
+    random walk `arw` [rad/sqrt(s)] and bias instability `bias_instability` [rad/s]
+    are parameters (declared either way, so that one model file serves both).
 
     Parameters: wn [rad/s] natural frequency (thesis 2 pi 30 rad/s); zeta [-] damping ratio
     (thesis 0.707; Section 3.1 text says 0.7, Appendix 3 has 0.707).
@@ -32,19 +84,25 @@ class Gyro(Fragment):
     Outputs: rate (= y).
     """
 
-    def __init__(self, name="gyro", doc=""):
+    def __init__(self, name="gyro", doc="", noise=None):
+        from ..core import time as t
         super().__init__(name, doc or self.__doc__)
         wn = self.parameter("wn", "rad/s", doc="gyro natural frequency", bounds=STRICT_POS,
                             source="thesis 3.1, App. 3: wn = 30*2*pi")
         z = self.parameter("zeta", "", doc="gyro damping ratio", bounds=POS,
                            source="thesis App. 3: z = 0.707")
+        arw = self.parameter("arw", "rad/sqrt(s)", default=0.0, bounds=POS,
+                             doc="angle random walk (used with noise on)")
+        bias = self.parameter("bias_instability", "rad/s", default=0.0, bounds=POS,
+                              doc="bias instability (used with noise on)")
+        n = noise.expr(t, arw, bias) if noise is not None else 0.0
         y = self.state("y", "rad/s", doc="measured rate")
         yd = self.state("ydot", "rad/s^2", doc="derivative of the measured rate")
         f = self.port("flange", ROTATIONAL)
         out = self.port("out", SIGNAL)
         self.equation(f.tau, "no load")
         self.equation(self.der(y) - yd, "gyro kinematics")
-        self.equation(self.der(yd) - (wn**2 * (f.w - y) - 2 * z * wn * yd), "gyro dynamics")
+        self.equation(self.der(yd) - (wn**2 * (f.w + n - y) - 2 * z * wn * yd), "gyro dynamics")
         self.equation(out.value - y, "gyro reading")
         self.output("rate", y)
 

@@ -104,7 +104,8 @@ def _check_tables(path, data, schema, where=""):
 _CONVERT = {
     ("deg", "rad"): math.pi / 180, ("mm", "m"): 1e-3, ("bar", "Pa"): 1e5, ("MPa", "Pa"): 1e6,
     ("km/h", "m/s"): 1 / 3.6, ("mm/Pa", "m/Pa"): 1e-3, ("mm per rad/s", "m per rad/s"): 1e-3,
-    ("l/min", "m^3/s"): 1e-3 / 60, ("Hz", "rad/s"): 2 * math.pi, ("deg/s", "rad/s"): math.pi / 180,
+    ("l/min", "m^3/s"): 1e-3 / 60, ("deg/h", "rad/s"): math.pi / 180 / 3600,
+    ("deg/sqrt(h)", "rad/sqrt(s)"): math.pi / 180 / 60, ("t", "kg"): 1e3, ("Hz", "rad/s"): 2 * math.pi, ("deg/s", "rad/s"): math.pi / 180,
 }
 
 

@@ -32,9 +32,14 @@ from ..config.model_file import load_model
 DFF_CHOICES = ("thesis", "derived", "none")
 
 
-def build(profile=None, hull=None, reference="zero"):
+def build(profile=None, hull=None, reference="zero", gyro_noise=None):
     """Assemble the elevation axis. `profile`/`hull`: road objects (None: the sine road
-    on the model's amplitude/wavelength parameters with the point-contact hull)."""
+    on the model's amplitude/wavelength parameters with the point-contact hull).
+    `gyro_noise`: None (off) or a seed: both gyros get a GyroNoise realisation, the
+    barrel's from seed 2 s and the hull's from 2 s + 1 (independent, reproducible)."""
+    from ..components.sensors import GyroNoise
+    nb, nh = (None, None) if gyro_noise is None else \
+        (GyroNoise(2 * int(gyro_noise)), GyroNoise(2 * int(gyro_noise) + 1))
     top = Fragment("axis", "elevation axis of a main battle tank's barrel")
     road = top.add(road_source("road", profile, hull))
     joint = top.add(TrunnionJoint("joint"))
@@ -44,7 +49,7 @@ def build(profile=None, hull=None, reference="zero"):
     cyl = top.add(Cylinder("cylinder"))
     valve = top.add(ServoValve("valve"))
     lp = top.add(LoadPressure("load_pressure"))
-    gb, gh = top.add(Gyro("gyro_barrel")), top.add(Gyro("gyro_hull"))
+    gb, gh = top.add(Gyro("gyro_barrel", noise=nb)), top.add(Gyro("gyro_hull", noise=nh))
     inc = top.add(AngleSensor("inclinometer"))
     ref = top.add(Reference("reference", reference))
     ctl = top.add(CascadeController("controller"))
@@ -130,11 +135,14 @@ class ElevationAxis:
     integrator : 'cvodes' | 'rk4' (fixed-step RK4 in the same event loop, compiled when a
         C compiler is there; runs with sensitivities use CVODES); rk4_step [s] its
         largest step (HybridIntegrator).
+    gyro_noise : None (off, the default) or an integer seed: the gyros' angle random walk
+        and bias instability (the model file's gyro_*.arw, bias_instability) on.
     """
 
     def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
                  reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
-                 chunk=200, quadratures=None, integrator="cvodes", rk4_step=None):
+                 chunk=200, quadratures=None, integrator="cvodes", rk4_step=None,
+                 gyro_noise=None):
         self.model = load_model(model)
         opt = self.model.section("options")
         self.options = opt
@@ -166,7 +174,11 @@ class ElevationAxis:
             profile = None
         self.profile, self.hull = profile, hull_obj
         self.reference = reference
-        self.system = build(profile, hull_obj, reference)
+        if gyro_noise is not None and (isinstance(gyro_noise, bool) or not isinstance(
+                gyro_noise, int) or gyro_noise < 0):
+            raise InputError(f"gyro noise seed {gyro_noise!r} must be an integer >= 0")
+        self.gyro_noise = gyro_noise
+        self.system = build(profile, hull_obj, reference, gyro_noise)
         try:        # the states' typical magnitudes (the integrator's scaling)
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
