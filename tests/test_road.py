@@ -299,7 +299,7 @@ def test_parse_hull():
     assert parse_hull("rigid").contact_length_m == 4.6
     assert parse_hull("Rigid:3.5").contact_length_m == 3.5
     for bad in ("", "tracked", "rigid:", "rigid:x", "point:2"):
-        with pytest.raises(InputError, match="allowed forms: point, rigid, rigid:LENGTH_M"):
+        with pytest.raises(InputError, match="allowed forms: point, rigid, rigid:LENGTH_M, suspended"):
             parse_hull(bad)
     with pytest.raises(InputError, match="contact_length_m"):
         parse_hull("rigid:-1")

@@ -126,11 +126,11 @@ def test_gyro_noise_has_its_angle_random_walk_and_bias_instability():
     """The noise realisation's two IEEE 952 terms: the integrated white part spreads as
     N sqrt(T); the flicker part's Allan deviation sits at 0.664 B; a seed repeats."""
     from barrel_ocp.components.sensors import GyroNoise
-    N, B, dt = 3.6e-5, 4.8e-6, 1e-3
+    N, B, dt = 3.6e-5, 4.8e-6, 2e-3
     t = np.arange(0.0, 60.0, dt)
     ratios, allan = [], []
     for seed in (0, 1):
-        n = GyroNoise(seed)
+        n = GyroNoise(seed, f_max=100.0, n_harmonics=200)   # the band that matters at 1 s
         th = np.cumsum(n.evaluate(t, N, 0.0)) * dt
         k = int(1.0 / dt)
         ratios.append(np.std(th[k:] - th[:-k]) / (N * 1.0))
@@ -142,3 +142,21 @@ def test_gyro_noise_has_its_angle_random_walk_and_bias_instability():
                                   GyroNoise(4).evaluate(t[:100], N, B))
     assert not np.array_equal(GyroNoise(4).evaluate(t[:100], N, B),
                               GyroNoise(5).evaluate(t[:100], N, B))
+
+
+def test_axis_on_a_long_sine_follows_the_road_quasi_statically():
+    """On the Appendix 3 sine (100 m at 40 km/h: 0.11 Hz, far below the 0.8 Hz pitch
+    mode) the suspended hull pitches as a rigid hull over its first to last station, and
+    the barrel starts on target (the hull starts at rest on the road, moving with it)."""
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ax = ElevationAxis(road="sine", hull="suspended", integrator="cvodes", dither=False)
+    v = 40 / 3.6
+    r = ax.run(2.0, {"road.speed": v})
+    span = ax.hull.spec.spacing * (ax.hull.spec.stations - 1)
+    k = 2 * math.pi / ax.values["road.wavelength"]
+    le = ax.values["road.amplitude"]
+    rigid = np.arcsin(le * (np.sin(k * (v * r.t + span)) - np.sin(k * v * r.t)) / span)
+    th = r.value("road.theta")
+    assert np.max(np.abs(th - rigid)) < 0.05 * np.max(np.abs(rigid))
+    assert abs(r.value("barrel.flange.phi")[0]) < 1e-9
+    np.testing.assert_allclose(r.value("road.omega")[0], np.gradient(th, r.t)[0], rtol=0.05)

@@ -27,6 +27,9 @@ def register(sub):
     s.add_argument("--no-dither", action="store_true", help="switch the valve dither off")
     s.add_argument("--hull", default=None, help="point | rigid[:LENGTH_M] | suspended (default: the model "
                    "file's options.hull; shipped: point on the sine road, rigid 4.6 m otherwise; suspended: the model file's [suspension])")
+    s.add_argument("--gyro-noise", type=int, default=None, metavar="SEED",
+                   help="gyro angle random walk and bias instability on (the model file's "
+                   "gyro_*.arw, bias_instability), realised from SEED (default: ideal gyros)")
     s.add_argument("--gains", default=None, metavar="FILE",
                    help="controller gains TOML ([gains] table, as tune writes)")
     s.add_argument("--settle", type=float, default=None, metavar="S",
@@ -63,7 +66,7 @@ def run(args):
                        hull=args.hull, dff=args.dff, compare_dff=args.compare_dff,
                        dither=not args.no_dither, gains=args.gains, settle_s=args.settle,
                        peak_hull_rate=args.peak_hull_rate, progress=progress,
-                       integrator=args.integrator)
+                       integrator=args.integrator, gyro_noise=args.gyro_noise)
     res.summary["warnings"] = res.summary.get("warnings", []) + solver_warnings
     cols = res.timeseries()
     figs = {} if args.no_plots else res.plot()

@@ -99,7 +99,8 @@ def road_overrides(axis, speed_kmh, peak_hull_rate=None) -> dict:
 
 def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hull=None,
              dff=None, compare_dff=False, dither=True, gains=None, settle_s=None,
-             peak_hull_rate=None, progress=None, axis=None, integrator="rk4") -> SimulateResult:
+             peak_hull_rate=None, progress=None, axis=None, integrator="rk4",
+             gyro_noise=None) -> SimulateResult:
     """One closed-loop road run at `speed_kmh` [km/h] for `duration` [s] (and one without
     disturbance feed-forward if `compare_dff`).
 
@@ -112,7 +113,8 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     progress(t): called as the run advances; axis: an ElevationAxis to reuse (then model,
     road, hull, dff, dither and gains are its own); integrator: 'rk4' (fixed-step RK4,
     compiled: 4-11x faster than CVODES on the thesis's roads, errors against a tight run
-    as small) or 'cvodes'.
+    as small) or 'cvodes'; gyro_noise: None (ideal gyros) or a seed for the gyros' angle
+    random walk and bias instability (the model file's gyro_*.arw, bias_instability).
     """
     if not (duration > 0 and math.isfinite(duration)):
         raise InputError(f"--duration {duration} s must be a positive number")
@@ -125,7 +127,7 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
     built = axis is None
     if built:
         axis = ElevationAxis(model, road=road, hull=hull, dff=dff, dither=dither,
-                             overrides=gains, integrator=integrator)
+                             overrides=gains, integrator=integrator, gyro_noise=gyro_noise)
     n_samples = duration / axis.dt
     if n_samples > MAX_SAMPLES:
         raise InputError(f"--duration {duration:g} s is {n_samples:.3g} output samples at dt_s = "
@@ -154,6 +156,10 @@ def simulate(speed_kmh, duration=20.0, *, model="elevation_axis", road=None, hul
         "road": axis.describe_road() | ({"amplitude_m": ov["road.amplitude"]}
                                         if "road.amplitude" in ov else {}),
         "dff": axis.dff if axis.values["controller.k_dff"] != 0 else "none",
+        "gyro_noise": None if axis.gyro_noise is None else {
+            "seed": axis.gyro_noise, **{f"{g}.{k}": axis.values[f"{g}.{k}"]
+                                        for g in ("gyro_barrel", "gyro_hull")
+                                        for k in ("arw", "bias_instability")}},
         "metrics": metrics.stabilization(res.t, _error(res), settle),
         "events": {"count": len(res.events), "by_kind": res.event_counts()},
         "hull_rate_spectrum": {k: v for k, v in metrics.rate_spectrum(
