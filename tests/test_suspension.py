@@ -160,3 +160,13 @@ def test_axis_on_a_long_sine_follows_the_road_quasi_statically():
     assert np.max(np.abs(th - rigid)) < 0.05 * np.max(np.abs(rigid))
     assert abs(r.value("barrel.flange.phi")[0]) < 1e-9
     np.testing.assert_allclose(r.value("road.omega")[0], np.gradient(th, r.t)[0], rtol=0.05)
+
+
+def test_rate_spectrum_splits_the_power_of_two_tones():
+    """Two tones of amplitudes 1 and 2 at 1 and 10 Hz: a fifth of the power lies below 3 Hz."""
+    from barrel_ocp.analysis.metrics import rate_spectrum
+    t = np.arange(0.0, 22.0, 1e-3)
+    w = np.sin(2 * math.pi * 1.0 * t) + 2 * np.sin(2 * math.pi * 10.0 * t)
+    s = rate_spectrum(t, w, settle_s=2.0, split_hz=3.0)
+    np.testing.assert_allclose(s["fraction_below"], 0.2, atol=2e-3)
+    assert s["median_hz"] == pytest.approx(10.0, abs=0.5)
