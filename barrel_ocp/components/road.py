@@ -16,7 +16,8 @@ Profiles (all have `height(s)`, `evaluate(s_array)`, `describe()`, `to_dict()`,
     BumpRoad      one smooth (C3) bump, zero outside
     ISO8608Road   seeded harmonic superposition of an ISO 8608 class A-H
     CsvRoad       user data (distance_m, height_m), smooth quintic B-spline
-Hulls: PointContactHull (the thesis's), RigidHull (contact length L_c, project choice 4.6 m).
+Hulls: PointContactHull (the thesis's), RigidHull (contact length L_c, project choice 4.6 m),
+SuspendedHull (bounce and pitch on torsion bars: `barrel_ocp.components.suspension`).
 
 About 570 lines, one domain: the four profiles, the two hulls, the motion they make and
 the fragment that carries it are read together (a profile is only meaningful through a
@@ -111,6 +112,11 @@ class RoadProfile:
         """This profile with its data as parameters of the road fragment `frag` (their
         defaults this profile's values), where that lets one compiled model serve many
         profiles; the base class has none and returns itself."""
+        return self
+
+    def bound(self, P: dict, prefix: str) -> "RoadProfile":
+        """This profile on the symbols `P` ({dotted name: symbol}) of a model built with
+        `parametric` under `prefix`; the base class has no parameters and returns itself."""
         return self
 
     def describe(self) -> str:
@@ -251,15 +257,27 @@ class ISO8608Road(RoadProfile):
         generated code of a model is then the same for every class and seed on the grid,
         so it compiles once (the fast path caches it by a hash of the code), where a
         constant harmonic sum compiled anew for each seed (about 25 s a mode)."""
+        vals = self.parameter_values()
+        phases = [frag.parameter(
+            f"phase_{i:03d}", "rad", default=vals[f"phase_{i:03d}"], doc=f"phase of harmonic {i}",
+            source=f"ISO 8608 road, seed {self.seed}") for i in range(self.n_harmonics)]
+        gd = frag.parameter("gd_n0", "m^3", default=vals["gd_n0"], bounds=(0.0, math.inf),
+                            doc="displacement PSD at n0 = 0.1 cycle/m",
+                            source=f"ISO 8608 class {self.road_class}")
+        return self._with(phases, gd)
+
+    def bound(self, P: dict, prefix: str):
+        """The parametric copy on the symbols `P[prefix + 'phase_000']`... of a built model
+        (`P`: {dotted name: symbol}), or this realisation if the model has none."""
+        if f"{prefix}phase_000" not in P:
+            return self
+        return self._with([P[f"{prefix}phase_{i:03d}"] for i in range(self.n_harmonics)],
+                          P[f"{prefix}gd_n0"])
+
+    def _with(self, phases, gd_n0):
         import copy
         r = copy.copy(self)
-        vals = self.parameter_values()
-        r._phases = ca.vertcat(*[frag.parameter(
-            f"phase_{i:03d}", "rad", default=vals[f"phase_{i:03d}"], doc=f"phase of harmonic {i}",
-            source=f"ISO 8608 road, seed {self.seed}") for i in range(self.n_harmonics)])
-        r._gd_n0 = frag.parameter("gd_n0", "m^3", default=vals["gd_n0"], bounds=(0.0, math.inf),
-                                  doc="displacement PSD at n0 = 0.1 cycle/m",
-                                  source=f"ISO 8608 class {self.road_class}")
+        r._phases, r._gd_n0 = ca.vertcat(*phases), gd_n0
         return r
 
     def parameter_values(self) -> dict:
@@ -406,8 +424,11 @@ def check_csv_pitch(profile: "CsvRoad", hull: "Hull"):
     judged on the rows (point contact: slope between rows; rigid hull: the rise between
     rows L_c apart, linearly interpolated), naming the file, the place and the limit."""
     d, h = profile.distance, profile.height_m
-    if isinstance(hull, RigidHull) and not _is_symbolic(hull.contact_length_m):
-        L = float(hull.contact_length_m)
+    rigid = isinstance(hull, RigidHull) and not _is_symbolic(hull.contact_length_m)
+    if rigid or (isinstance(hull, SuspendedHull) and hull.spec is not None):
+        # the suspended hull: judged as a rigid hull over its first to last station
+        L = float(hull.contact_length_m) if rigid else \
+            float(hull.spec.spacing * (hull.spec.stations - 1))
         s = np.union1d(d, d - L)
         rise = np.interp(s + L, d, h) - np.interp(s, d, h)
         k = int(np.argmax(np.abs(rise)))
@@ -522,6 +543,32 @@ class RigidHull(Hull):
         return {"kind": self.kind, "contact_length_m": _jsonable(self.contact_length_m)}
 
 
+class SuspendedHull(Hull):
+    """The pitch-plane tracked-vehicle hull on torsion-bar suspension
+    (`barrel_ocp.components.suspension`): its motion is a dynamic response with states,
+    not a function of the road alone, so `pitch_and_height` does not apply. `spec`: a
+    SuspensionSpec, or None until the axis reads the model file's [suspension] table."""
+
+    kind = "suspended"
+
+    def __init__(self, spec=None):
+        self.spec = spec
+
+    def pitch_and_height(self, profile, x):
+        raise InputError("the suspended hull has states; its motion comes from simulating it")
+
+    def describe(self):
+        return "suspended hull (bounce and pitch on torsion bars and dampers)"
+
+    def to_dict(self):
+        d = {"kind": self.kind}
+        if self.spec is not None:
+            from .suspension import modes
+            d["suspension"] = self.spec.to_dict()
+            d["linearised"] = modes(self.spec)
+        return d
+
+
 def hull_motion(profile: RoadProfile, hull: Hull, speed_m_s, t) -> dict:
     """Hull motion as exact SX expressions of time `t` (thesis (2.27)-(2.28)).
 
@@ -576,7 +623,7 @@ def sine_amplitude_for_peak_hull_rate(peak_rate_rad_s, speed_m_s, wavelength_m=1
 
 ROAD_FORMS = ("sine[:AMPLITUDE_M[:WAVELENGTH_M]]", "bump[:HEIGHT_M[:LENGTH_M[:START_M]]]",
               "iso8608:CLASS[:SEED] (CLASS A..H)", "csv:FILE")
-HULL_FORMS = ("point", "rigid", "rigid:LENGTH_M")
+HULL_FORMS = ("point", "rigid", "rigid:LENGTH_M", "suspended")
 
 
 def _floats(spec, fields, forms):
@@ -626,10 +673,13 @@ def parse_road(spec: str, hull=None):
 
 
 def parse_hull(spec: str) -> Hull:
-    """Parse a CLI hull string: `point`, `rigid` (L_c = 4.6 m) or `rigid:LENGTH_M`."""
+    """Parse a CLI hull string: `point`, `rigid` (L_c = 4.6 m), `rigid:LENGTH_M` or
+    `suspended` (its parameters: the model file's [suspension] table)."""
     text = str(spec).strip()
     head, sep, rest = text.partition(":")
     head = head.lower()
+    if head == "suspended" and not sep:
+        return SuspendedHull()
     if head == "point" and not sep:
         return PointContactHull()
     if head == "rigid" and not sep:
@@ -661,6 +711,13 @@ def road_source(name="road", profile=None, hull=None):
     from ..core import SIGNAL
     from ..core import time as t
     from .mechanics import MotionSource
+
+    if isinstance(hull, SuspendedHull):
+        from .suspension import suspended_hull
+        if hull.spec is None:
+            raise InputError("suspended hull: no suspension parameters (the model file's "
+                             "[suspension] table)")
+        return suspended_hull(name, profile, hull.spec, SineRoad)
 
     def motion(frag):
         v = frag.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))

@@ -34,7 +34,7 @@ DIMENSIONLESS = ("", "1", "-")
 #: (an array of tables). Names outside it are refused, naming the nearest valid one.
 #: Values of the tune and friction-case tables are checked where they are read.
 _CASE = {"name": "str", "speed_kmh": "num", "duration_s": "num", "peak_hull_rate": "num",
-         "weight": "num"}
+         "weight": "num", "road": "str", "hull": "str"}
 SCHEMA = {
     "model": {"name": "str", "description": "str"},
     "options": {"road": "str", "hull": "str", "dff": "str", "dff_pole_rad_s": "num:1e-3:1e7",
@@ -45,10 +45,11 @@ SCHEMA = {
              "constraints": {"overshoot_max": "num", "min_damping": "num", "spool_limit": "bool"},
              "step": {"height_rad": "num", "time_s": "num", "rise_s": "num",
                       "duration_s": "num", "weight": "num"},
-             "bounds": "table", "cases": [_CASE]},
+             "bounds": "table", "cases": [_CASE], "robust": "table"},
     "run": {"duration_s": "num:1e-3:1e5", "dt_s": "num:1e-6:1"},
     "cases": [{"A_T": "num", "f_T": "num", "A_D": "num", "f_D": "num", "source": "str",
                "name": "str"}],
+    "suspension": "table",
     "gains": "table", "meta": "table",
 }
 
@@ -103,7 +104,8 @@ def _check_tables(path, data, schema, where=""):
 _CONVERT = {
     ("deg", "rad"): math.pi / 180, ("mm", "m"): 1e-3, ("bar", "Pa"): 1e5, ("MPa", "Pa"): 1e6,
     ("km/h", "m/s"): 1 / 3.6, ("mm/Pa", "m/Pa"): 1e-3, ("mm per rad/s", "m per rad/s"): 1e-3,
-    ("l/min", "m^3/s"): 1e-3 / 60, ("Hz", "rad/s"): 2 * math.pi, ("deg/s", "rad/s"): math.pi / 180,
+    ("l/min", "m^3/s"): 1e-3 / 60, ("deg/h", "rad/s"): math.pi / 180 / 3600,
+    ("deg/sqrt(h)", "rad/sqrt(s)"): math.pi / 180 / 60, ("t", "kg"): 1e3, ("Hz", "rad/s"): 2 * math.pi, ("deg/s", "rad/s"): math.pi / 180,
 }
 
 
