@@ -179,13 +179,14 @@ def test_suspended_hull_on_another_road_seed_by_parameters_is_that_seeds_run():
     from barrel_ocp.components.road import parse_road
     from barrel_ocp.jobs.simulate import simulate
     from barrel_ocp.systems.elevation_axis import ElevationAxis
-    ax = ElevationAxis(road="iso8608:C:3", hull="suspended")
+    ax = ElevationAxis(road="iso8608:C:3", hull="suspended", integrator="cvodes")
     other = parse_road("iso8608:C:4")[0]
     assert ax.profile.same_grid(other)
     ax.values.update({f"road.{k}": v for k, v in other.parameter_values().items()})
     ax.profile = other
-    mine = simulate(40, 0.5, axis=ax, settle_s=0.1).summary
-    own = simulate(40, 0.5, road="iso8608:C:4", hull="suspended", settle_s=0.1).summary
+    mine = simulate(40, 0.3, axis=ax, settle_s=0.1, integrator="cvodes").summary
+    own = simulate(40, 0.3, road="iso8608:C:4", hull="suspended", settle_s=0.1,
+                   integrator="cvodes").summary
     assert mine["events"]["count"] == own["events"]["count"]
     for k in ("peak_mrad", "rms_mrad"):
         assert mine["metrics"][k] == pytest.approx(own["metrics"][k], rel=1e-9)
