@@ -76,6 +76,16 @@ def axis(d: Path):
         fseq = [e[3].split("=")[1] for e in evs]
         print(f"  {kind:13s} peak {pf:.6e} rad ({(pf / pk - 1) * 100:+.4f} %), "
               f"{len(evs)} events, the same mode sequence: {fseq == seq}")
+        # fmpy's own output grid (no output_interval: at most 1000 points, 32 ms apart):
+        # the peak of those samples against simulate's at the same instants
+        r = fmpy.simulate_fmu(str(path), fmi_type=kind, stop_time=20.0, output=["theta_rad"])
+        sel = r["time"] >= 2
+        pd = float(np.abs(r["theta_rad"][sel]).max())
+        ps = float(np.abs(np.interp(r["time"][sel], ts["t_s"], ts["theta_rad"])).max())
+        dt = float(np.median(np.diff(r["time"])))
+        print(f"  {kind:13s} fmpy's default grid ({dt * 1e3:.0f} ms): peak {pd:.6e} rad, "
+              f"{(pd / pk - 1) * 100:+.2f} % against simulate's 1 ms peak, "
+              f"{(pd / ps - 1) * 100:+.4f} % against simulate at the same instants")
 
 
 def iso_road(d: Path, road="iso8608:C:1", T=5.0):

@@ -1,150 +1,192 @@
-"""Chamber pressures on rough roads with the entrained-air fluid, and what the fluid changes
-in the thesis's cases.
+"""Rough roads: ISO 8608 classes B, C and D at 20 and 40 km/h, the point, rigid and
+suspended hull, Table 2 gains beside tuned ones; errors, hull pitch-rate spectra and what
+limits the tuned gains.
 
-    python experiments/rough_roads.py              # about 2 min on 2 idle cores (5 loaded)
-    python experiments/rough_roads.py --compare    # also the rough roads with alpha = 0
+    barrel-ocp tune --out out/tune                             # thesis objective
+    barrel-ocp tune --objective tune_rough --out out/tune_rough
+    python experiments/rough_roads.py --gains out/tune/gains.toml out/tune_rough/gains.toml
+    python experiments/rough_roads.py --seeds 5 --duration 20 --classes C --speeds 40 \\
+        --hulls suspended --gains out/tune_rough/gains.toml     # the five-seed check
 
-Runs (Table 2 gains, dither on, disturbance feed-forward on):
-  1. ISO 8608 classes C and D at 40 km/h and E at 60 km/h (seed of the road spec's
-     default), rigid hull, 5 s: the minimum of each chamber's gage pressure, which must
-     stay above -1 bar (absolute above zero), the maximum, and the stabilisation error;
-     with --compare also with cylinder.alpha = 0 (a constant bulk modulus, the thesis's
-     fluid, beside the same valve), where the chambers go far below vacuum;
-  2. the thesis's cases with the model file's fluid and with alpha = 0: the Appendix 3
-     sine at 20 and 40 km/h (point hull, 20 s) peak and RMS error; the linearised plant's
-     hydraulic resonance, G_d peak, G_u(0), the velocity loop's crossover and phase
-     margin, the model's RMS and largest departure from Table 1 and the (3.2)-(3.3) fit
-     errors (`barrel-ocp bode`'s numbers, `barrel_ocp.bode`).
-Prints the tables and writes experiments/out/rough_roads.json.
+Runs (dither on, the model file's disturbance feed-forward):
+  1. one `barrel-ocp sweep` (spec written to experiments/out/rough_roads/spec.toml, a rerun
+     resumes): axes speed, road class, road seeds 11..(10 + SEEDS) (none of them a tuning
+     road), hull, gains; per class, speed, hull and gain set the mean and largest RMS and
+     peak error over the seeds [mil] and the best stabiliser class the mean peak meets;
+  2. hull pitch-rate spectra on class C at 40 km/h (seed 11, Table 2 gains) for each hull:
+     the fraction of the power below 3 Hz and the median frequency
+     (`barrel_ocp.analysis.metrics.rate_spectrum`), figure
+     experiments/out/rough_roads/spectra.png, and the suspended hull's linearised modes;
+  3. what limits each tuned gain set: the active constraints and bounds at its optimum
+     with their multipliers (the `kkt` entry of the tune summary.json beside the gains
+     file), and its stopping rule.
+Prints the tables (and writes them to experiments/out/rough_roads/rough_roads.md and
+rough_roads.json; with --write-docs to docs/results/rough_roads.md).
 """
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
-import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from barrel_ocp.jobs.bode import bode
-from barrel_ocp.output import files as io
-from barrel_ocp.components.valve import P_ATM
+from barrel_ocp.analysis import metrics
+from barrel_ocp.config.thesis import STABILISER_CLASSES_MIL
 from barrel_ocp.jobs.simulate import simulate
-from barrel_ocp.systems.elevation_axis import ElevationAxis
+from barrel_ocp.jobs.sweep import sweep
+from barrel_ocp.output import files as io
 
-OUT = Path(__file__).resolve().parent / "out"
-ROUGH = [("iso8608:C", 40.0), ("iso8608:D", 40.0), ("iso8608:E", 60.0)]
-THESIS_SPEEDS = (20.0, 40.0)
-NO_GAS = {"cylinder.alpha": 0.0}
-FLUIDS = {"mixture": {}, "alpha = 0": NO_GAS}
-LIMIT_PA = -1e5                         # the acceptance's -1 bar gage
-
-
-def road_run(case: dict) -> dict:
-    """One closed-loop run: chamber pressure extremes and the stabilisation error."""
-    t0 = time.perf_counter()
-    ax = ElevationAxis(road=case["road"], hull=case["hull"], overrides=case["overrides"])
-    rep = simulate(case["speed"], case["duration"], axis=ax)
-    r, m = rep.result, rep.summary["metrics"]
-    p = {k: r.value(f"cylinder.{k}") for k in ("p_a", "p_b")}
-    return dict(case, peak_mrad=m["peak_mrad"], rms_mrad=m["rms_mrad"],
-                min_Pa={k: float(v.min()) for k, v in p.items()},
-                max_Pa={k: float(v.max()) for k, v in p.items()},
-                below_vacuum={k: float(np.mean(v <= -P_ATM)) for k, v in p.items()},
-                wall_s=time.perf_counter() - t0)
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "experiments" / "out" / "rough_roads"
+SPEC = """[sweep]
+duration_s = {duration}
+settle_s = {settle}
+seed = 1
+[axes]
+speed_kmh = {speeds}
+road = {roads}
+road_seed = {{from = 11, to = {last_seed}}}
+hull = {hulls}
+gains = {gains}
+"""
 
 
-def linear_numbers(overrides: dict) -> dict:
-    """The bode report's numbers for the thesis cases (linearisation, no simulation)."""
-    s = bode(axis=ElevationAxis(overrides=overrides), method="linear").summary
-    t = s["table1"]
-    dev = {k: np.asarray(t[f"{k}_db"]) - np.asarray(t[f"thesis_{k}_db"]) for k in ("Gu", "Gd")}
-    v = s["margins"]["velocity_loop"]
-    return {"locked_hz": s["Gd_peak"]["locked_valve"]["freq_hz"],
-            "Gd_peak_hz": s["Gd_peak"]["freq_hz"], "Gd_peak_db": s["Gd_peak"]["db"],
-            "Gu_dc_db": s["Gu_dc_db"], "crossover_hz": v["crossover_hz"],
-            "pm_deg": v["pm_at_crossover_deg"],
-            "table1_db": {k: np.asarray(t[f"{k}_db"]).tolist() for k in ("Gu", "Gd")},
-            **{f"table1_{k}_rms_db": float(np.sqrt(np.mean(d ** 2))) for k, d in dev.items()},
-            **{f"table1_{k}_max_db": float(np.max(np.abs(d))) for k, d in dev.items()},
-            **{f"fit_{k}_err": s["fit"][k]["err_max"] for k in ("Gu", "Gd")}}
+def gains_label(g) -> str:
+    return "Table 2" if g == "table2" else Path(g).parent.name or Path(g).stem
 
 
-def run_all(todo, jobs):
-    if jobs <= 1:
-        return [road_run(c) for c in todo]
-    with concurrent.futures.ProcessPoolExecutor(jobs) as pool:
-        return list(pool.map(road_run, todo))
+def error_table(res) -> tuple[str, list]:
+    rows = ["| class | speed | hull | gains | seeds | failed | RMS mean / max [mil] | "
+            "peak mean / max [mil] | class (mean peak) |", "|---|---|---|---|---|---|---|---|---|"]
+    data = []
+    ax = res.spec.axes
+    for road in ax["road"]:
+        for v in ax["speed_kmh"]:
+            for hull in ax["hull"]:
+                for g in ax["gains"]:
+                    rs = [r for r in res.records if r["axes"]["road"] == road
+                          and r["axes"]["speed_kmh"] == v and r["axes"]["hull"] == hull
+                          and r["axes"]["gains"] == g]
+                    ok = [r["metrics"] for r in rs if "error" not in r]
+                    row = {"road": road, "speed_kmh": v, "hull": hull, "gains": gains_label(g),
+                           "seeds": len(rs), "failed": len(rs) - len(ok)}
+                    if ok:
+                        rms = [m["rms_mil"] for m in ok]
+                        pk = [m["peak_mil"] for m in ok]
+                        row.update(rms_mean_mil=float(np.mean(rms)), rms_max_mil=max(rms),
+                                   peak_mean_mil=float(np.mean(pk)), peak_max_mil=max(pk),
+                                   cls=metrics.stabiliser_class(float(np.mean(pk))))
+                    data.append(row)
+                    f = (lambda a, b: f"{row[a]:.3g} / {row[b]:.3g}") if ok else (lambda a, b: "-")
+                    rows.append(f"| {road.split(':')[1]} | {v:g} km/h | {hull} | {row['gains']} | "
+                                f"{len(rs)} | {row['failed']} | {f('rms_mean_mil', 'rms_max_mil')} | "
+                                f"{f('peak_mean_mil', 'peak_max_mil')} | {row.get('cls', '-')} |")
+    return "\n".join(rows), data
 
 
-def change(new, old):
-    return f"{100 * (new / old - 1):+.3f} %" if old else "-"
+def spectra(hulls, speed, road, duration):
+    out, curves = {}, {}
+    for hull in hulls:
+        r = simulate(speed, duration, road=road, hull=hull)
+        w = r.result.value("road.omega")
+        sp = metrics.rate_spectrum(r.t, w, r.axis.settle_s)
+        out[hull] = {"fraction_below_3hz": sp["fraction_below"], "median_hz": sp["median_hz"],
+                     "rms_rate_mrad_s": 1e3 * float(np.std(w[r.t >= r.axis.settle_s]))}
+        curves[hull] = (sp["f_hz"], sp["psd"])
+        if hull == "suspended":
+            from barrel_ocp.components.suspension import modes
+            out["suspended_modes"] = modes(r.axis.hull.spec)["modes"]
+    from barrel_ocp.output.figures.base import plt, save
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for hull, (f, p) in curves.items():
+        ax.loglog(f[1:], p[1:], label=f"{hull} hull")
+    ax.axvline(3.0, color="0.5", ls="--", lw=1)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("hull pitch-rate PSD [(rad/s)$^2$/Hz]")
+    ax.set_title(f"{road}, {speed:g} km/h")
+    ax.legend()
+    save(fig, OUT / "spectra.png")
+    return out
+
+
+def limits(gfile) -> dict | None:
+    """The tune summary beside a gains file: stopping rule, objective, the active set."""
+    s = Path(gfile).with_name("summary.json")
+    if not s.is_file():
+        return None
+    d = json.loads(s.read_text())
+    return {"stop_rule": d.get("stop_rule"), "converged": d.get("converged"),
+            "objective": (d.get("objective") or {}).get("final"),
+            "active": (d.get("kkt") or {}).get("active", {})}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--compare", action="store_true",
-                    help="also run the rough roads with alpha = 0 (constant modulus; +2 min)")
-    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
-                    help="parallel processes (default: min(2, CPUs))")
+    ap.add_argument("--gains", nargs="*", default=[], help="tuned gains files beside Table 2")
+    ap.add_argument("--classes", nargs="*", default=["B", "C", "D"])
+    ap.add_argument("--speeds", nargs="*", type=float, default=[20.0, 40.0])
+    ap.add_argument("--hulls", nargs="*", default=["point", "rigid", "suspended"])
+    ap.add_argument("--seeds", type=int, default=3, help="road seeds per case (default 3)")
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds a run (default 5)")
+    ap.add_argument("--no-table2", action="store_true", help="only the --gains files")
+    ap.add_argument("--no-spectra", action="store_true")
+    ap.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/results/rough_roads.md")
     a = ap.parse_args(argv)
-    t_start = time.perf_counter()
-    rough = [dict(road=road, speed=v, hull="rigid", duration=5.0, fluid=f, overrides=ov)
-             for f, ov in FLUIDS.items() if a.compare or not ov for road, v in ROUGH]
-    thesis = [dict(road="sine", speed=v, hull=None, duration=20.0, fluid=f, overrides=ov)
-              for f, ov in FLUIDS.items() for v in THESIS_SPEEDS]
-    runs = run_all(rough + thesis, a.jobs)
-    lin = {f: linear_numbers(ov) for f, ov in FLUIDS.items()}
-    w = print
-    w("\nISO 8608 roads, rigid hull, 5 s: chamber gage pressures [bar] (limit -1 bar, "
-      f"absolute zero {-P_ATM / 1e5:.5f} bar)")
-    w(f"{'road':<11}{'km/h':>5}  {'fluid':<10}{'min p_a':>11}{'min p_b':>11}{'max':>9}"
-      f"{'<= vacuum':>11}{'peak mrad':>11}{'RMS mrad':>10}  ok")
-    for r in runs[:len(rough)]:
-        lo = min(r["min_Pa"].values())
-        w(f"{r['road']:<11}{r['speed']:>5.0f}  {r['fluid']:<10}{r['min_Pa']['p_a'] / 1e5:>11.4f}"
-          f"{r['min_Pa']['p_b'] / 1e5:>11.4f}{max(r['max_Pa'].values()) / 1e5:>9.1f}"
-          f"{100 * max(r['below_vacuum'].values()):>10.1f}%{r['peak_mrad']:>11.4g}"
-          f"{r['rms_mrad']:>10.4g}  {'yes' if lo > LIMIT_PA else 'NO'}")
-    th = {(r["fluid"], r["speed"]): r for r in runs[len(rough):]}
-    w("\nThesis cases: mixture against alpha = 0 (the thesis's constant beta)")
-    w(f"{'quantity':<42}{'mixture':>13}{'alpha = 0':>13}{'change':>11}")
-    rows = []
-    for v in THESIS_SPEEDS:
-        for key, lab in (("peak_mrad", "peak error"), ("rms_mrad", "RMS error")):
-            rows.append((f"Appendix 3 sine {v:.0f} km/h {lab} [mrad]",
-                         th[("mixture", v)][key], th[("alpha = 0", v)][key]))
-    for key, lab in (("locked_hz", "locked-valve hydraulic mode [Hz]"),
-                     ("Gd_peak_hz", "G_d peak (hydraulic resonance) [Hz]"),
-                     ("Gd_peak_db", "G_d peak [dB]"), ("crossover_hz", "velocity loop crossover [Hz]"),
-                     ("pm_deg", "velocity loop phase margin [deg]"),
-                     ("table1_Gu_rms_db", "Table 1 G_u: RMS model - thesis [dB]"),
-                     ("table1_Gd_rms_db", "Table 1 G_d: RMS model - thesis [dB]"),
-                     ("table1_Gu_max_db", "Table 1 G_u: max |model - thesis| [dB]"),
-                     ("table1_Gd_max_db", "Table 1 G_d: max |model - thesis| [dB]")):
-        rows.append((lab, lin["mixture"][key], lin["alpha = 0"][key]))
-    for lab, new, old in rows:
-        w(f"{lab:<42}{new:>13.6g}{old:>13.6g}{change(new, old):>11}")
-    for lab, key in (("G_u(0) [dB]", "Gu_dc_db"), ("fit error G_u (relative)", "fit_Gu_err"),
-                     ("fit error G_d (relative)", "fit_Gd_err")):
-        w(f"{lab:<42}{lin['mixture'][key]:>13.3g}{lin['alpha = 0'][key]:>13.3g}"
-          f"{lin['mixture'][key] - lin['alpha = 0'][key]:>+11.2g}")
-    d = {k: np.max(np.abs(np.subtract(lin["mixture"]["table1_db"][k],
-                                      lin["alpha = 0"]["table1_db"][k]))) for k in ("Gu", "Gd")}
-    w(f"{'Table 1 frequencies: largest model change [dB]':<42}"
-      f"  G_u {d['Gu']:.4f}, G_d {d['Gd']:.4f}")
-    walls = ", ".join(f"{r['wall_s']:.0f}" for r in runs[:len(rough)])
-    w(f"\ntotal {time.perf_counter() - t_start:.0f} s (rough-road runs {walls} s)")
+    files = [Path(g).resolve() for g in a.gains]
+    for g in files:
+        if not g.is_file():
+            sys.exit(f"gains file {g} not found (run `barrel-ocp tune` first)")
+    gains = ([] if a.no_table2 else ["table2"]) + [g.as_posix() for g in files]
+    if not gains:
+        sys.exit("no gain set: drop --no-table2 or pass --gains")
     OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "rough_roads.json").write_text(json.dumps(io._clean(
-        {"rough": runs[:len(rough)], "thesis": runs[len(rough):], "linear": lin}), indent=1))
-    bad = [r for r in runs[:len(rough)] if r["fluid"] == "mixture"
-           and min(r["min_Pa"].values()) <= LIMIT_PA]
-    return 1 if bad else 0
+    settle = min(2.0, a.duration / 2)
+    spec = OUT / "spec.toml"
+    q = lambda xs: json.dumps(list(xs))
+    spec.write_text(SPEC.format(duration=a.duration, settle=settle, speeds=q(a.speeds),
+                                roads=q(f"iso8608:{c}" for c in a.classes), last_seed=10 + a.seeds,
+                                hulls=q(a.hulls), gains=q(gains)))
+    res = sweep(spec, OUT, workers=a.workers)
+    table, data = error_table(res)
+    head = (f"# Rough roads\n\nISO 8608 road seeds 11..{10 + a.seeds}, {a.duration:g} s runs, "
+            f"metrics after {settle:g} s, dither on; 1 mil = 2 pi/6400 rad; classes (peak): "
+            + ", ".join(f"{c} {lim} mil" for c, lim in STABILISER_CLASSES_MIL.items())
+            + ". Generated by `python experiments/rough_roads.py "
+            + " ".join(argv if argv is not None else sys.argv[1:]) + "`.\n")
+    parts = [head, "## Errors\n", table]
+    out = {"errors": data}
+    if not a.no_spectra:
+        road = f"iso8608:{'C' if 'C' in a.classes else a.classes[0]}:11"
+        sp = spectra(a.hulls, 40.0 if 40.0 in a.speeds else a.speeds[-1], road, max(a.duration, 10.0))
+        out["spectra"] = sp
+        parts += ["\n## Hull pitch rate (" + road + ", Table 2 gains)\n",
+                  "| hull | power below 3 Hz | median frequency [Hz] | RMS rate [mrad/s] |",
+                  "|---|---|---|---|"]
+        parts += [f"| {h} | {100 * s['fraction_below_3hz']:.1f} % | {s['median_hz']:.2f} | "
+                  f"{s['rms_rate_mrad_s']:.2f} |" for h, s in sp.items() if h in a.hulls]
+        for m in sp.get("suspended_modes", []):
+            parts.append(f"\nSuspended hull, linearised: {m['mode']} {m['frequency_hz']:.2f} Hz, "
+                         f"damping ratio {m['damping_ratio']:.2f}.")
+    lim = {gains_label(g): limits(g) for g in gains if g != "table2"}
+    out["limits"] = lim
+    for label, d in lim.items():
+        if d is None:
+            parts.append(f"\n{label}: no tune summary.json beside the gains file.")
+            continue
+        act = ", ".join(f"{k} ({v:.3g})" for k, v in sorted(d["active"].items(), key=lambda kv: -kv[1]))
+        parts.append(f"\n{label}: stopped by {d['stop_rule']} (converged {d['converged']}), "
+                     f"objective {d['objective']:.4g}; active at the optimum (multiplier): "
+                     f"{act or 'none'}.")
+    text = "\n".join(parts) + "\n"
+    print(text)
+    (OUT / "rough_roads.md").write_text(text)
+    io.write_json(OUT / "rough_roads.json", out)
+    if a.write_docs:
+        (ROOT / "docs" / "results" / "rough_roads.md").write_text(text)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

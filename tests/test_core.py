@@ -455,3 +455,23 @@ def test_buffered_evaluation_matches_the_function_call():
     bg = _Buffered(G)
     with pytest.raises(RuntimeError, match="TOO_MUCH_WORK"):
         bg(x0=np.array([1.0]))
+
+
+def test_values_of_a_constant_in_a_mode_met_at_one_grid_point():
+    """A variable that is a constant (the zero reference) in a mode that holds one grid
+    point only: CasADi's one-point map of it has a structurally zero output, which the
+    buffered evaluation takes as a dense zero (a rough-road run ended in a ValueError)."""
+    from barrel_ocp.core.hybrid import _Buffered
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ax = ElevationAxis()
+    hi, s, p = ax.integrator, ax.system, ax.param_vector()
+    x0 = np.asarray(ax.initial_state(p), float).ravel()
+    for name, want in (("reference.theta_ref", 0.0),
+                       ("joint.theta_r", x0[s.state_names.index("joint.theta_r")])):
+        F = hi.value_function(s.initial_mode, (name,))
+        for n in (1, 3):
+            G = F.map("vals", "serial", n, [2], [])
+            got = _Buffered(G)(t=np.zeros((1, n)), x=np.tile(x0[:, None], n), p=p,
+                               u=np.zeros((s.u.numel(), n)))["v"]
+            assert got.shape == (1, n)
+            assert_allclose(got, want)

@@ -324,8 +324,14 @@ class _Buffered:
     {output name: numpy array of the output's shape}. Dense inputs and outputs only."""
 
     def __init__(self, F: ca.Function):
+        if not all(F.sparsity_out(i).is_dense() for i in range(F.n_out())):
+            # (a map over one point of a constant has a structurally zero output)
+            a = F.mx_in()
+            F = ca.Function(F.name(), a, [ca.densify(o) for o in F.call(a)], F.name_in(),
+                            F.name_out())
         if not self.applies(F):
-            raise ValueError(f"{F.name()}: sparse inputs or outputs; call it directly")
+            raise ValueError(f"{F.name()}: sparse inputs; call it directly")
+        self._F = F                      # kept alive beside its buffer
         self.buf, self.ev = F.buffer()
         self.name = F.name()
         self.names_in = set(F.name_in())
