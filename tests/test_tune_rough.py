@@ -47,3 +47,25 @@ def test_damping_variants_are_the_nominal_and_every_corner():
     for v in d.variants[1:]:
         assert {round(v["cylinder.beta"] / 1e9, 9), round(v["barrel.J"] / 500, 9),
                 round(v["joint.T_c"] / 50, 9)} <= {0.8, 1.2}
+
+
+def test_damping_start_moves_an_unstable_corner_onto_the_constraint():
+    """Table 2's loop is unstable on the soft, heavy corner of the rough objective's spread;
+    the damping start (linearised loops only) moves the gains to where every variant has
+    at least the constraint's damping, and leaves a start that meets it where it is."""
+    import numpy as np
+    from barrel_ocp.jobs.tune import damping_start, prepare
+    obj, base, g0, _ = prepare(objective="tune_rough")
+    assert obj.damping_first
+    d = Damping(base, obj.robust)
+    lo = np.array([obj.bounds[k][0] for k in obj.free])
+    hi = np.array([obj.bounds[k][1] for k in obj.free])
+    tuner = types.SimpleNamespace(free=obj.free, lo=lo, hi=hi, damping=d,
+                                  gains=lambda z: {**g0, **dict(zip(obj.free, lo + z * (hi - lo)))})
+    z0 = (np.array([g0[k] for k in obj.free]) - lo) / (hi - lo)
+    assert min(z for _, z in d.per_variant(g0)) < 0          # unstable somewhere
+    z1 = damping_start(tuner, z0, obj.min_damping, lambda m: None)
+    assert np.all((0 <= z1) & (z1 <= 1))
+    worst = min(z for _, z in d.per_variant(tuner.gains(z1)))
+    assert worst >= obj.min_damping
+    assert damping_start(tuner, z1, obj.min_damping, lambda m: None) is z1

@@ -91,6 +91,7 @@ class Objective:
     friction_ff_start: str = "physical"
     source: str = ""
     robust: dict = field(default_factory=dict)   # {parameter: relative spread} of the damping
+    damping_first: bool = False      # start where the (cheap, linear) damping constraint holds
 
 
 def load_objective(model_path="elevation_axis", objective_path=None) -> Objective:
@@ -167,7 +168,7 @@ def load_objective(model_path="elevation_axis", objective_path=None) -> Objectiv
                      bool(con.get("spool_limit", True)), bool(t.get("dither", False)),
                      num(t, "rtol", 1e-7, lo=1e-12, hi=1e-2), num(t, "atol", 1e-9, lo=1e-14, hi=1e-2),
                      num(t, "ks_rho", 400.0, lo=1, hi=1e6), num(t, "peak_weight", 1.0, lo=0),
-                     ffs, where, robust)
+                     ffs, where, robust, bool(con.get("damping_first", False)))
 
 
 def check_free(free, bounds, where):
@@ -879,6 +880,11 @@ def _tune(model, obj, base, g0, start_from, max_iter, progress, workers, check_g
     tuner = Tuner(model, obj, g0, base, workers, progress, executor=executor)
     try:
         z0 = tuner.z_of(g0)
+        if obj.damping_first:
+            z1 = damping_start(tuner, z0, obj.min_damping, progress)
+            if not np.array_equal(z1, z0):
+                z0, g0 = z1, tuner.gains(z1)
+                start_from += ", moved onto the damping constraint (damping_first)"
         ev0 = tuner.evaluate(z0)
         gc = tuner.gradient_check(z0) if check_gradient else {}
         if gc:
@@ -916,6 +922,40 @@ def _tune(model, obj, base, g0, start_from, max_iter, progress, workers, check_g
         return out
     finally:
         tuner.close()
+
+
+def damping_start(tuner, z0, min_damping, progress, margin=0.01):
+    """The nearest point to z0 (in the bounds-scaled gains) where the damping constraint
+    holds with `margin`, found on the linearised loops alone (one eigenproblem per variant,
+    no simulation): SLSQP on |z - z0|^2 subject to zeta_min(z) >= min_damping + margin.
+    A robust damping constraint (`tune.robust`) can start far from feasible (Table 2's
+    loop is unstable on the soft, heavy corner), where SLSQP on the full problem crept in
+    steps of 5e-4 without reducing the violation; starting feasible it need not restore
+    feasibility through the simulated cases. z0 itself if it is feasible or none is found."""
+    import scipy.optimize
+    target = min_damping + margin
+    scale = tuner.hi - tuner.lo
+
+    def zeta(z):
+        return tuner.damping.min_damping(tuner.gains(np.clip(z, 0, 1)), tuner.free)
+
+    z_now, *_ = zeta(z0)
+    if z_now >= min_damping:
+        return z0
+    r = scipy.optimize.minimize(
+        lambda z: (float(np.sum((z - z0) ** 2)), 2 * (z - z0)), z0, jac=True, method="SLSQP",
+        bounds=[(0.0, 1.0)] * len(z0), options={"maxiter": 200, "ftol": 1e-10},
+        constraints=[{"type": "ineq", "fun": lambda z: zeta(z)[0] - target,
+                      "jac": lambda z: zeta(z)[2] * scale}])
+    z1 = np.clip(r.x, 0.0, 1.0)
+    z_new = zeta(z1)[0]
+    if z_new < min_damping:
+        progress(f"damping start: no point with damping {target:g} found near the start "
+                 f"({r.message}; {z_new:.3g} reached): starting from the start gains")
+        return z0
+    progress(f"damping start: least damping {z_now:.3g} -> {z_new:.3g} on the linearised "
+             f"loops, moved {float(np.linalg.norm(z1 - z0)):.3g} in the scaled gains")
+    return z1
 
 
 def _problem_record(model, obj, g0, max_iter, ftol, workers, blas) -> dict:
