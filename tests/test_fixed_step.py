@@ -198,3 +198,31 @@ def test_no_compiler_on_path(monkeypatch, capsys, tmp_path):
     monkeypatch.setenv("PATH", str(tmp_path))
     assert shutil.which("gcc") is None
     assert fixed_step.find_compiler() is None
+
+
+class Drain(Fragment):
+    """y' = -K y / (y + d): a level drained at the constant rate K while y >> d, and as
+    y / d -> 0 at the rate K / d: y approaches zero and never reaches it (as a chamber's
+    absolute pressure with entrained air). The Jacobian at the start (-K d / (1 + d)^2)
+    allows any step; near zero RK4 at 0.5 ms overshoots far below it."""
+
+    def __init__(self, lower):
+        super().__init__("tank")
+        K = self.parameter("K", "m/s", default=10.0)
+        d = self.parameter("d", "m", default=1e-3)
+        y = self.state("y", "m", start=1.0, lower=lower)
+        self.equation(self.der(y) + K * y / (y + d), "outflow")
+
+
+def test_rk4_result_below_a_states_physical_limit_goes_to_cvodes():
+    """With the state's lower limit declared, RK4 intervals that leave the domain go to
+    CVODES (or, fallback off, the run is refused naming the state); the run then follows
+    a tight CVODES run. (Without the limit the same run, its error test sampled every
+    tenth interval, ended at y = -0.46.)"""
+    ref = HybridIntegrator(system(Drain(0.0)), 1e-3, rtol=1e-11, atol=1e-14).run(0.15)
+    r = HybridIntegrator(system(Drain(0.0)), 1e-3, integrator="rk4").run(0.15)
+    assert r.stats["rk4_out_of_domain"] >= 1
+    assert r.state("tank.y").min() > -1e-8
+    assert np.abs(r.state("tank.y") - ref.state("tank.y")).max() < 1e-5
+    with pytest.raises(RK4Refused, match="tank.y below its physical limit"):
+        HybridIntegrator(system(Drain(0.0)), 1e-3, integrator="rk4", fallback=False).run(0.15)

@@ -199,8 +199,9 @@ class Cylinder(Fragment):
         C_leak = self.parameter("C_leak", "m^3/(s Pa)", doc="internal leakage coefficient a->b",
                                 source="project choice: no leakage (the thesis assumes none)",
                                 bounds=NONNEG)
-        p_a = self.state("p_a", "Pa", nominal=1e6, doc="pressure in chamber a")
-        p_b = self.state("p_b", "Pa", nominal=1e6, doc="pressure in chamber b")
+        # (gage; the mixture's absolute pressure approaches zero but never reaches it)
+        p_a = self.state("p_a", "Pa", nominal=1e6, doc="pressure in chamber a", lower=-P_ATM)
+        p_b = self.state("p_b", "Pa", nominal=1e6, doc="pressure in chamber b", lower=-P_ATM)
         a, b = self.port("a", HYDRAULIC), self.port("b", HYDRAULIC)
         rod = self.port("rod", TRANSLATIONAL)
 

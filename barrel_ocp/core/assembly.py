@@ -72,6 +72,7 @@ class System:
         self.xdot = ca.vertcat(*[self.var_by_name[n].der for n in self.state_names]) \
             if self.state_names else ca.SX(0, 1)
         self.nominal = np.array([self.var_by_name[n].nominal for n in self.state_names])
+        self.lower = np.array([self.var_by_name[n].lower for n in self.state_names])
         self.hybrid = [f for f in frags if f.modes]
         self.initial_mode = tuple(f.initial_mode for f in self.hybrid)
         self._check_symbols(frags)

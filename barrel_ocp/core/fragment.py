@@ -44,6 +44,7 @@ class Variable:
     doc: str = ""
     start: float | None = None      # states: default initial value
     nominal: float = 1.0            # states: typical magnitude (integrator scaling)
+    lower: float = -float("inf")    # states: the physical domain's lower limit (exclusive)
     der: ca.SX | None = None        # states: symbol of the time derivative
     default: float | None = None    # parameters: value when the model file gives none
     default_from: "Variable | None" = None  # parameters: take this one's value when not given
@@ -149,8 +150,10 @@ class Fragment:
         return v
 
     # ---- declarations ----------------------------------------------------------------
-    def state(self, name, unit="", start=0.0, nominal=1.0, doc="") -> ca.SX:
-        v = self._declare(name, "state", unit, doc, start=start, nominal=nominal)
+    def state(self, name, unit="", start=0.0, nominal=1.0, doc="", lower=-float("inf")) -> ca.SX:
+        """A state; `lower`: the limit it stays above in exact arithmetic (an absolute
+        pressure's zero): a fixed-step result below it is refused (`hybrid`)."""
+        v = self._declare(name, "state", unit, doc, start=start, nominal=nominal, lower=lower)
         v.der = _symbol(f"der({self.name}.{name})")
         return v.sym
 

@@ -430,6 +430,7 @@ class HybridIntegrator:
         self.nx = len(system.state_names)
         self.x_names = system.state_names + self.quad_names
         self.nominal = np.concatenate([system.nominal, [float(n) for _, n in quads.values()]])
+        self.lower = np.concatenate([system.lower, np.full(len(quads), -np.inf)])
         self.event_tol, self.max_chain = event_tol, max_chain
         self.chatter_count, self.chatter_window = chatter_count, chatter_window
         self.max_events = max_events
@@ -742,6 +743,9 @@ class _Run:
         fine = self.hi.call(fn.fine, x0=xs, p=pp, u=ua)["xf"].ravel()
         w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
         err = float(np.sqrt(np.mean(((coarse - fine) * (16 / 15) / w) ** 2)))
+        if np.any(coarse * self.n <= self.hi.lower) or np.any(fine * self.n <= self.hi.lower):
+            err = np.inf     # outside a state's domain: CVODES
+            self.stats["rk4_out_of_domain"] = self.stats.get("rk4_out_of_domain", 0) + 1
         self.stats["rk4_error_samples"] += 1
         if err <= 1:
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err)
@@ -1139,6 +1143,9 @@ class _Run:
         one above the tolerance)."""
         if not n:
             return None
+        out = np.nonzero(np.any(Xc[:n] <= self.hi.lower, axis=1))[0]
+        if len(out):         # a state outside its domain (an absolute pressure below zero)
+            return self._refuse_out_of_domain(k, Xc[out[0]], int(out[-1]) + 1)
         XX = np.vstack([x[None, :], Xc]) / self.n
         err, fine = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
         bad = np.nonzero(err > 1)[0]
@@ -1162,6 +1169,17 @@ class _Run:
                              f"{self.tg[k + j]:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
         return int(bad[-1]) + 1
+
+    def _refuse_out_of_domain(self, k, x_bad, m):
+        """RK4 left a state's domain (`Fragment.state`'s lower): m intervals from grid
+        point k go to CVODES (or the run is refused, with fallback off)."""
+        self.stats["rk4_out_of_domain"] = self.stats.get("rk4_out_of_domain", 0) + 1
+        if not self.hi.fallback:
+            names = [n for n, v, lo in zip(self.hi.system.state_names, x_bad, self.hi.lower)
+                     if v <= lo]
+            raise RK4Refused(f"rk4: {', '.join(names)} below its physical limit after "
+                             f"t = {self.tg[k]:.6f} s with the step {self.hi.dt / self.nsub:.4g} s")
+        return m
 
     def _local_errors(self, fn, k, XX, i):
         """The local-error estimates (`_estimate`) of intervals k + i (XX: the scaled
