@@ -86,8 +86,9 @@ MODEL_CASES = {
     "p_s without unit": ('p_s = { value = 70.0, unit = "bar",', "p_s = { value = 70.0,",
                          ("valve.p_s", "no unit", "Pa")),
     "option typo": ('road = "sine" ', 'rod = "bump" ', ("options.rod", "did you mean 'road'")),
-    "tune case road": ('name = "20kmh_appendix3"\n', 'name = "20kmh_appendix3"\nroad = "iso8608:E"\n',
-                       ("tune.cases[0].road",)),
+    # (road is a tune case's key since rough-road tuning; a misspelt one is refused)
+    "tune case road": ('name = "20kmh_appendix3"\n', 'name = "20kmh_appendix3"\nrod = "iso8608:E"\n',
+                       ("tune.cases[0].rod", "did you mean 'road'")),
     "Cd = 0": ("Cd = { value = 0.625,", "Cd = { value = 0,", ("valve.Cd", "> 0")),
     "parameter typo": ("[parameters.valve]\nK = {", "[parameters.valve]\nKk = {",
                        ("valve.Kk", "did you mean 'valve.K'")),
