@@ -118,9 +118,17 @@ def test_friction_case_value_refused(tmp_path, capsys, monkeypatch):
 
 def test_tune_case_option_refused(tmp_path, capsys, monkeypatch):
     name = model_with(tmp_path, 'name = "20kmh_appendix3"\n',
-                      'name = "20kmh_appendix3"\nroad = "iso8608:E"\n')
+                      'name = "20kmh_appendix3"\nrod = "iso8608:E"\n')
     refused(tmp_path, capsys, monkeypatch, ["tune", "--model", name, "--out", "o"],
-            mentions=(name, "tune.cases[0].road"), files=(name,))
+            mentions=(name, "tune.cases[0].rod", "did you mean 'road'"), files=(name,))
+
+
+def test_tune_case_road_without_a_known_class_refused(tmp_path, capsys, monkeypatch):
+    """A tune case's road is checked before any run: an ISO 8608 class that does not exist."""
+    name = model_with(tmp_path, 'name = "20kmh_appendix3"\n',
+                      'name = "20kmh_appendix3"\nroad = "iso8608:Q"\n')
+    refused(tmp_path, capsys, monkeypatch, ["tune", "--model", name, "--out", "o"],
+            mentions=(name, "road_class"), files=(name,))
 
 
 # ---- gains files -------------------------------------------------------------------------
