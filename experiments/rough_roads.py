@@ -34,6 +34,7 @@ import numpy as np
 
 from barrel_ocp.analysis import metrics
 from barrel_ocp.config.thesis import STABILISER_CLASSES_MIL
+from barrel_ocp.errors import BarrelError
 from barrel_ocp.jobs.simulate import simulate
 from barrel_ocp.jobs.sweep import sweep
 from barrel_ocp.output import files as io
@@ -149,7 +150,10 @@ def main(argv=None):
     spec.write_text(SPEC.format(duration=a.duration, settle=settle, speeds=q(a.speeds),
                                 roads=q(f"iso8608:{c}" for c in a.classes), last_seed=10 + a.seeds,
                                 hulls=q(a.hulls), gains=q(gains)))
-    res = sweep(spec, OUT, workers=a.workers)
+    try:
+        res = sweep(spec, OUT, workers=a.workers)
+    except BarrelError as e:
+        sys.exit(f"rough_roads: {e}")
     table, data = error_table(res)
     head = (f"# Rough roads\n\nISO 8608 road seeds 11..{10 + a.seeds}, {a.duration:g} s runs, "
             f"metrics after {settle:g} s, dither on; 1 mil = 2 pi/6400 rad; classes (peak): "
