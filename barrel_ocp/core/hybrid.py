@@ -741,11 +741,12 @@ class _Run:
         within the tolerances, replaced by the half steps' result where that is within
         them, else by CVODES (or refused, with fallback off)."""
         fine = self.hi.call(fn.fine, x0=xs, p=pp, u=ua)["xf"].ravel()
-        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
-        err = float(np.sqrt(np.mean(((coarse - fine) * (16 / 15) / w) ** 2)))
-        if np.any(coarse * self.n <= self.hi.lower) or np.any(fine * self.n <= self.hi.lower):
-            err = np.inf     # outside a state's domain: CVODES
-            self.stats["rk4_out_of_domain"] = self.stats.get("rk4_out_of_domain", 0) + 1
+        err = float(self._rk4_error(coarse, fine))
+        x_out = np.minimum(coarse, fine) * self.n       # (nominal scales are positive)
+        if np.any(x_out <= self.hi.lower):   # outside a state's domain: CVODES, or refused
+            self._refuse_out_of_domain(int(np.searchsorted(self.tg, ta, side="right")) - 1,
+                                       x_out, 1)
+            err = np.inf
         self.stats["rk4_error_samples"] += 1
         if err <= 1:
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err)
@@ -1188,11 +1189,17 @@ class _Run:
                          p=np.concatenate([self.p, [self.hi.dt]]),
                          t0=self.tg[k + i][None, :], u=self.u[k + i].T)
         fine = r["xf"].T
-        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
-        err = np.sqrt(np.mean(((XX[i + 1] - fine) * (16 / 15) / w) ** 2, axis=1))
+        err = self._rk4_error(XX[i + 1], fine)
         err[~np.isfinite(err)] = np.inf
         self.stats["rk4_error_samples"] += len(i)
         return err, fine
+
+    def _rk4_error(self, coarse, fine):
+        """Local error of RK4 results `coarse` from the half steps' `fine` (scaled states,
+        last axis): (coarse - fine) 16/15 in CVODES's weighted RMS norm with the RK4
+        tolerances (1 = at the tolerance)."""
+        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
+        return np.sqrt(np.mean(((coarse - fine) * (16 / 15) / w) ** 2, axis=-1))
 
     def _cvodes_chunk(self, k, x, m, t_cur):
         """CVODES over the m intervals from grid point k."""
