@@ -111,11 +111,14 @@ def test_initial_state_is_at_rest(road, speed_kmh, dither):
     x0 = ax.initial_state(p)
     names = ax.system.state_names
     fn = ax.integrator.fns(ax.system.initial_mode)
-    xdot = dict(zip(names, np.array(fn.f(0.0, x0, p, np.zeros(0))).ravel()))
+    U = ax.road_inputs(p, ax.integrator.grid(0.01))[0]     # the sampled road's, at t = 0
+    u0 = np.zeros(0) if U is None else U[0]
+    assert (U is None) == (road == "sine")
+    xdot = dict(zip(names, np.array(fn.f(0.0, x0, p, u0)).ravel()))
     x = dict(zip(names, x0))
     vals = dict(zip(ax.system.value_names,
                     np.array(ax.integrator.value_function(
-                        ax.system.initial_mode, ax.system.value_names)(0.0, x0, p, np.zeros(0))).ravel()))
+                        ax.system.initial_mode, ax.system.value_names)(0.0, x0, p, u0)).ravel()))
     assert vals["barrel.flange.phi"] == pytest.approx(0.0, abs=1e-15)     # on target
     assert x["joint.theta_r"] == pytest.approx(-vals["road.theta"], abs=1e-15)
     assert x["joint.omega_r"] == 0.0                                       # stuck to the hull
@@ -327,3 +330,29 @@ def test_geometry_message_names_the_model_file_parameter(tmp_path):
 def test_library_dff_lowers_the_error_at_20_kmh():
     rep = simulate(20, 3.0, compare_dff=True, settle_s=1.0, dither=False)
     assert rep.summary["metrics"]["peak_mrad"] < rep.summary["metrics_no_dff"]["peak_mrad"]
+
+
+def test_sampled_iso_road_runs_as_the_exact_road():
+    """ISO 8608 class B at 40 km/h on the rigid hull, 0.4 s with CVODES at rtol 1e-10: the
+    axis with the road as sampled signals (the default) and with its exact harmonic sum
+    give the same events and the same barrel angle to 2e-8 of its size (at the default
+    rtol their difference is the integrator's own, 3e-6); the run reports
+    the interpolation bound; sensitivities with respect to the road's speed (which the
+    samples depend on) are refused with the way out."""
+    from barrel_ocp.jobs.simulate import road_overrides
+    runs = []
+    for sampled in (True, False):
+        ax = ElevationAxis(road="iso8608:B:4", sampled_road=sampled, rtol=1e-10, atol=1e-12)
+        assert (ax.system.sampled_road is not None) == sampled
+        assert len(ax.system.input_names) == (13 if sampled else 0)
+        runs.append((ax, ax.run(0.4, road_overrides(ax, 40.0))))
+    (a, ra), (b, rb) = runs
+    assert 0 < ra.stats["road_sample_error_bound_m"] < 1e-12
+    assert [(e.guard, e.mode_after) for e in ra.events] == \
+        [(e.guard, e.mode_after) for e in rb.events]
+    assert all(abs(x.t - y.t) < 1e-6 for x, y in zip(ra.events, rb.events))
+    th_a, th_b = ra.value("barrel.flange.phi"), rb.value("barrel.flange.phi")
+    assert np.abs(th_a - th_b).max() < 2e-8 * np.abs(th_b).max()
+    assert np.allclose(ra.value("road.omega"), rb.value("road.omega"), rtol=0, atol=1e-9)
+    with pytest.raises(InputError, match="road.speed.*sampled_road=False"):
+        a.run(0.01, road_overrides(a, 40.0), sens=["road.speed"])

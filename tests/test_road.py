@@ -332,3 +332,65 @@ def test_hull_motion_rejects_bad_input():
         hull_motion(SineRoad(), PointContactHull(), -1.0, T)
     with pytest.raises(InputError, match="symbol"):
         hull_motion(SineRoad(), PointContactHull(), 1.0, 2.0)
+
+
+# ------------------------------------------------------------------ the sampled road
+
+
+def _sampled_motion(road, hull, speed, tg):
+    """The road fragment with the sampled ISO road: (hull motion function of (t, u) at
+    the fragment's defaults, input samples on `tg`, error bound)."""
+    from barrel_ocp.components.road import road_source
+    from barrel_ocp.core import time as t
+    frag = road_source("road", road, hull, sampled=True)
+    sr = frag.sampled_road
+    ps = [v for v in frag.vars.values() if v.kind == "parameter"]
+    vals = {v.name: v.default for v in ps}
+    vals.update(speed=speed, amplitude=0.0, wavelength=100.0)   # (the sine's, unused)
+    P = ca.vertcat(*[v.sym for v in ps])
+    names = ["theta", "omega", "alpha", "a_n"]
+    f = ca.Function("m", [t, ca.vertcat(*sr.symbols()), P], [frag.outputs[k] for k in names])
+    cf = ca.Function("c", [P], [ca.vertcat(*[c[0] for c in sr.contacts]),
+                                ca.vertcat(*[c[1] for c in sr.contacts])])
+    pv = [vals[v.name] for v in ps]
+    s0, v = (np.asarray(o).ravel() for o in cf(pv))
+    U, bound = sr.samples(tg, list(zip(s0, v)), road.phases, road.gd_n0)
+    return (lambda tt, k: np.array([float(o) for o in f(tt, U[k], pv)])), U, bound
+
+
+def test_sampled_road_is_the_exact_hull_motion_between_samples():
+    """The sampled ISO 8608 road (quintic Hermite per 1 ms interval and contact) gives the
+    hull pitch, rate, acceleration and trunnion acceleration of the exact harmonic sum at
+    the samples and anywhere between them, to far below the model's tolerances; the
+    error bound it reports holds. (The accelerations are second derivatives of the
+    interpolated heights: their error, about 3e-7 of their size on class B, falls as
+    dt^4, the heights' as dt^6.)"""
+    road, speed, hull = ISO8608Road("B", 3), 40 * KMH, RigidHull()
+    tg = np.arange(0, 301) * 1e-3
+    f, U, bound = _sampled_motion(road, hull, speed, tg)
+    exact = motion_function(road, hull, speed)
+    assert U.shape == (len(tg), 1 + 6 * 2)          # t_ref; front and rear contacts
+    assert 0 < bound < 1e-9 * road.variance() ** 0.5
+    rng = np.random.default_rng(0)
+    for k in list(range(0, 300, 37)) + [299]:
+        for frac in (0.0, rng.uniform(), 1.0):
+            tt = tg[k] + frac * 1e-3
+            got = f(tt, k)
+            ref = exact(tt)
+            want = np.array([ref[n][0] for n in ("theta_h", "omega_h", "alpha_h", "a_n")])
+            tol = np.array([1e-12, 1e-9, 1e-5, 1e-5])   # rad, rad/s, rad/s^2, m/s^2
+            assert np.all(np.abs(got - want) < tol), (k, frac, got, want)
+    # the next interval's polynomial starts where this one ends (continuity, C2)
+    assert np.allclose(f(tg[120], 119), f(tg[120], 120), rtol=1e-9, atol=1e-14)
+
+
+def test_point_contact_keeps_the_exact_road():
+    from barrel_ocp.components.road import road_source
+    assert road_source("road", ISO8608Road("B", 0), PointContactHull(),
+                       sampled=True).sampled_road is None
+
+
+def test_sampled_road_refuses_a_grid_too_coarse_for_the_road():
+    road, hull = ISO8608Road("C", 0), RigidHull()
+    with pytest.raises(InputError, match="too long for the road"):
+        _sampled_motion(road, hull, 100 * KMH, np.arange(0, 11) * 0.05)

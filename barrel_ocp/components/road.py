@@ -303,6 +303,44 @@ class ISO8608Road(RoadProfile):
         arg = TWO_PI * ca.DM(self.frequencies) * s + phases
         return ca.dot(amplitudes, ca.sin(arg))
 
+    def derivatives(self, s, phases=None, gd_n0=None, chunk=4096) -> np.ndarray:
+        """(len(s), 3): height [m], slope [-] and curvature [1/m] (d^k y/ds^k, k = 0..2)
+        at the numpy array `s` [m], exact (the harmonic sum and its derivatives), with
+        `phases` [rad] and `gd_n0` [m^3] in place of this realisation's (another seed or
+        class on the same grid, as `parameter_values`)."""
+        ph = self.phases if phases is None else np.asarray(phases, float)
+        amp = self.amplitudes if gd_n0 is None else \
+            self.amplitudes * math.sqrt(float(gd_n0) / self.gd_n0)
+        w = TWO_PI * self.frequencies
+        flat = np.asarray(s, dtype=float).ravel()
+        out = np.empty((flat.size, 3))
+        B = 64          # on a uniform grid: exp(i w s) at every B-th point, rotated between
+        R = None
+        for k in range(0, flat.size, chunk):
+            blk = flat[k:k + chunk]
+            n = len(blk)
+            ds = (blk[-1] - blk[0]) / (n - 1) if n > 1 else 0.0
+            j = np.arange(n)
+            if n >= 2 * B and np.abs(blk - (blk[0] + j * ds)).max() < 1e-9:
+                if R is None or R[1] != ds:
+                    R = (np.exp(1j * np.outer(np.arange(B) * ds, w)), ds)
+                base = np.exp(1j * (np.outer(blk[::B], w) + ph))
+                E = (base[:, None, :] * R[0][None, :, :]).reshape(-1, len(w))[:n]
+                sn, cs = E.imag, E.real
+            else:
+                arg = np.outer(blk, w) + ph
+                sn, cs = np.sin(arg), np.cos(arg)
+            out[k:k + chunk] = np.column_stack([sn @ amp, cs @ (amp * w), -(sn @ (amp * w**2))])
+        return out
+
+    def hermite_error_bound(self, dt, speed, gd_n0=None) -> float:
+        """Bound [m] on the error of the quintic Hermite interpolation of the height in time
+        on intervals of `dt` [s] at `speed` [m/s] (`SampledRoad`): the sum over harmonics of
+        A_i w_i^6 dt^6 / 46080, w_i = 2 pi n_i v (max |tau^3 (tau - dt)^3| / 6! = dt^6/46080)."""
+        amp = self.amplitudes if gd_n0 is None else \
+            self.amplitudes * math.sqrt(float(gd_n0) / self.gd_n0)
+        return float(np.sum(amp * (TWO_PI * self.frequencies * speed * dt) ** 6) / 46080.0)
+
     def evaluate(self, s, chunk=4096):
         """Height [m] on a numpy array of `s` [m], vectorised in numpy (chunked)."""
         s_arr = np.asarray(s, dtype=float)
@@ -325,6 +363,114 @@ class ISO8608Road(RoadProfile):
                 "n_min_cycle_per_m": self.n_min, "n_max_cycle_per_m": self.n_max,
                 "n_harmonics": self.n_harmonics, "grid": "log-spaced, geometric bin centres",
                 "rms_height_m": math.sqrt(self.variance())}
+
+
+class SampledRoad(RoadProfile):
+    """A road given to a model as sampled signals instead of its symbolic expression:
+    the height under each contact point (a wheel station, a hull end) is a quintic
+    polynomial in time on each grid interval, matching the exact height and its first
+    two time derivatives at both ends (Hermite), so the signal and the hull rate and
+    acceleration derived from it are continuous. Its coefficients are smooth inputs of
+    the fragment (`Fragment.input(smooth=True)`), computed before a run from the exact
+    profile (`samples`). Right-hand sides and guards then cost a polynomial per contact
+    instead of the harmonic sum (200 sines and their derivatives per contact for an
+    ISO 8608 road), and their generated code stays small.
+
+    `exact`: the profile on the fragment's parameters (`ISO8608Road.parametric`); it keeps
+    the symbolic height for the initial state (`exact_inputs`). A contact is a call of
+    `height(s)` with `s` affine in time, s = s0(p) + v(p) t; each distinct (s0, v) gets the
+    inputs y<j>_c0..c5 (coefficients of (t - t_ref)^m), one shared t_ref [s].
+    Interpolation error (interval dt): at most `hermite_error_bound` (4e-13 m on class B at
+    40 km/h and dt = 1 ms); `samples` refuses an interval above 1e-9 of the RMS height."""
+
+    kind = "sampled"
+    #: the largest allowed interpolation error bound, relative to the road's RMS height
+    MAX_RELATIVE_ERROR = 1e-9
+
+    def __init__(self, exact: "ISO8608Road", frag):
+        from ..core import time as t
+        self.exact, self.frag, self._t = exact, frag, t
+        self.t_ref = frag.input("t_ref", "s", doc="start of the road samples' interval",
+                                smooth=True)
+        self.contacts: list = []     # (s0, v, [c0..c5]) as SX
+
+    def _contact(self, s):
+        s = ca.SX(s)
+        v = ca.jacobian(s, self._t)
+        s0 = ca.substitute(s, self._t, ca.SX(0.0))
+        if ca.depends_on(v, self._t):
+            raise InputError("sampled road: a contact point must move at constant speed "
+                             "(s = s0 + v t)")
+        for c in self.contacts:
+            if ca.is_equal(ca.simplify(c[0] - s0), ca.SX(0.0), 2) and \
+                    ca.is_equal(ca.simplify(c[1] - v), ca.SX(0.0), 2):
+                return c
+        j = len(self.contacts)
+        cs = [self.frag.input(f"y{j}_c{m}", f"m/s^{m}", smooth=True,
+                              doc=f"contact {j}: coefficient of (t - t_ref)^{m}") for m in range(6)]
+        self.contacts.append((s0, v, cs))
+        return self.contacts[-1]
+
+    def height(self, s):
+        c = self._contact(s)
+        tau = self._t - self.t_ref
+        out = c[2][5]
+        for m in range(4, -1, -1):
+            out = out * tau + c[2][m]
+        return out
+
+    def slope(self, s):
+        return ca.jacobian(self.height(s), self._t) / self._contact(s)[1]
+
+    def symbols(self) -> list:
+        """The input symbols: t_ref, then each contact's six coefficients."""
+        return [self.t_ref] + [c for _, _, cs in self.contacts for c in cs]
+
+    def exact_inputs(self, t) -> list:
+        """SX expressions of the inputs (`symbols` order) that make the polynomials exact
+        at time `t` (an SX symbol or number): t_ref = t, c_m = y^(m)(t)/m! (c3..c5 = 0)."""
+        tt = ca.SX.sym("t_exact")
+        out = [ca.SX(t)]
+        for s0, v, _ in self.contacts:
+            y = self.exact.height(s0 + v * tt)
+            d = [y]
+            for _m in range(2):
+                d.append(ca.jacobian(d[-1], tt))
+            out += [ca.substitute(d[0], tt, t), ca.substitute(d[1], tt, t),
+                    ca.substitute(d[2], tt, t) / 2, 0.0, 0.0, 0.0]
+        return [ca.SX(o) for o in out]
+
+    def samples(self, tg, contacts, phases, gd_n0) -> tuple[np.ndarray, float]:
+        """((len(tg), 1 + 6 n_contacts) input samples in `symbols` order, error bound [m]):
+        row k the polynomial of [tg[k], tg[k+1]] (the last row repeats the last interval's,
+        at its end). `contacts`: numeric (s0 [m], v [m/s]) per contact; `phases`, `gd_n0`:
+        the run's road parameters."""
+        tg = np.asarray(tg, float)
+        h = np.diff(tg)
+        if not len(h):
+            raise InputError("sampled road: a run needs at least one interval")
+        cols = [tg[:-1]]
+        bound = 0.0
+        for s0, v in contacts:
+            d = self.exact.derivatives(s0 + v * tg, phases, gd_n0)
+            y, yd, ydd = d[:, 0], v * d[:, 1], v * v * d[:, 2]
+            c0, c1, c2 = y[:-1], yd[:-1], ydd[:-1] / 2
+            D = y[1:] - (c0 + (c1 + c2 * h) * h)
+            Dd = yd[1:] - (c1 + 2 * c2 * h)
+            Ddd = ydd[1:] - 2 * c2
+            cols += [c0, c1, c2, (10 * D - 4 * Dd * h + Ddd * h * h / 2) / h**3,
+                     (-15 * D + 7 * Dd * h - Ddd * h * h) / h**4,
+                     (6 * D - 3 * Dd * h + Ddd * h * h / 2) / h**5]
+            bound = max(bound, self.exact.hermite_error_bound(float(h.max()), abs(v), gd_n0))
+        U = np.column_stack(cols)
+        U = np.vstack([U, U[-1:]])
+        rms = math.sqrt(self.exact.variance() * float(gd_n0) / self.exact.gd_n0)
+        if bound > self.MAX_RELATIVE_ERROR * max(rms, 1e-12):
+            raise InputError(f"sampled road: the grid interval {h.max():g} s is too long for "
+                             f"the road at {max(abs(v) for _, v in contacts):g} m/s "
+                             f"(interpolation error up to {bound:.2e} m, "
+                             f"{bound / rms:.1e} of the RMS height); use a shorter dt_s")
+        return U, bound
 
 
 class CsvRoad(RoadProfile):
@@ -697,7 +843,18 @@ def parse_hull(spec: str) -> Hull:
 # --------------------------------------------------------------------------- fragment
 
 
-def road_source(name="road", profile=None, hull=None):
+def on_fragment(profile: RoadProfile, frag, sampled: list | None = None) -> RoadProfile:
+    """The profile as the fragment `frag` uses it: on its parameters (`parametric`) and,
+    when `sampled` is a list and the profile can be sampled (an ISO 8608 road), as a
+    `SampledRoad` on its inputs (appended to `sampled`)."""
+    prof = profile.parametric(frag)
+    if sampled is not None and isinstance(profile, ISO8608Road):
+        prof = SampledRoad(prof, frag)
+        sampled.append(prof)
+    return prof
+
+
+def road_source(name="road", profile=None, hull=None, sampled=False):
     """The road/hull disturbance fragment.
 
     The fragment prescribes the hull's pitch, rate and acceleration on its ROTATIONAL
@@ -706,6 +863,9 @@ def road_source(name="road", profile=None, hull=None):
     Parameters: speed [m/s]; amplitude [m] and wavelength [m] of the sine road (declared
     for every profile so one model file serves all; used by the sine only).
     `profile` is a RoadProfile or None for the sine built on those parameters.
+    `sampled`: an ISO 8608 road under a rigid or suspended hull enters as sampled signals
+    (`SampledRoad`, the fragment's attribute `sampled_road`) instead of its harmonic sum
+    (the point contact keeps the sum: its acceleration is the road's third derivative).
     """
 
     from ..core import SIGNAL
@@ -717,19 +877,25 @@ def road_source(name="road", profile=None, hull=None):
         if hull.spec is None:
             raise InputError("suspended hull: no suspension parameters (the model file's "
                              "[suspension] table)")
-        return suspended_hull(name, profile, hull.spec, SineRoad)
+        return suspended_hull(name, profile, hull.spec, SineRoad, sampled)
+
+    hl = hull if hull is not None or profile is None else profile.default_hull()
+    # The point contact's acceleration is the road's third derivative, which the sampled
+    # road's quintics do not match at the samples: it keeps the exact sum.
+    _sampled = [] if sampled and not isinstance(hl, PointContactHull) else None
 
     def motion(frag):
         v = frag.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))
         le = frag.parameter("amplitude", "m", doc="sine road amplitude", bounds=(0, 10))
         lam = frag.parameter("wavelength", "m", doc="sine road wavelength", bounds=(1e-3, 1e6))
-        prof = profile.parametric(frag) if profile is not None else SineRoad(le, lam)
-        hl = hull if hull is not None else prof.default_hull()
-        m = hull_motion(prof, hl, v, t)
+        prof = on_fragment(profile, frag, _sampled) if profile is not None else \
+            SineRoad(le, lam)
+        m = hull_motion(prof, hl if hl is not None else prof.default_hull(), v, t)
         return {"theta": m["theta_h"], "omega": m["omega_h"], "alpha": m["alpha_h"],
                 "a_n": m["a_n"], "height": m["y"]}
 
     frag = MotionSource(name, motion, doc=road_source.__doc__)
+    frag.sampled_road = _sampled[0] if _sampled else None     # (motion ran in the constructor)
     a_n, kappa = frag.port("a_n", SIGNAL), frag.port("kappa", SIGNAL)
     frag.equation(a_n.value - frag.outputs["a_n"], "trunnion vertical acceleration")
     frag.equation(kappa.value - frag.outputs["theta"], "hull pitch")

@@ -73,6 +73,9 @@ class System:
             if self.state_names else ca.SX(0, 1)
         self.nominal = np.array([self.var_by_name[n].nominal for n in self.state_names])
         self.lower = np.array([self.var_by_name[n].lower for n in self.state_names])
+        #: inputs whose new samples are steps (not `smooth`): the event loop checks guards there
+        self.step_inputs = np.array([not self.var_by_name[n].smooth for n in self.input_names],
+                                    dtype=bool)
         self.hybrid = [f for f in frags if f.modes]
         self.initial_mode = tuple(f.initial_mode for f in self.hybrid)
         self._check_symbols(frags)

@@ -41,8 +41,11 @@ import numpy as np
 #: Compiler flags: -O1 runs these straight-line functions about as fast as -O2/-O3 (the
 #: elevation axis's RK4 interval) and compiles faster; a source above LARGE_SOURCE
 #: characters (the ISO 8608 road's harmonic sum written out in every function: -O1 took
-#: about 50 s per mode) is compiled with -O0 (about 9 s).
+#: about 50 s per mode) is compiled with -O0 (about 9 s). Functions called once per event
+#: (the resets, the largest: -O1 took 24 s for one on the elevation axis, -O0 2.3 s) are
+#: compiled apart with COLD_CFLAGS.
 CFLAGS = ("-O1", "-fPIC", "-shared")
+COLD_CFLAGS = ("-O0", "-fPIC", "-shared")
 LARGE_SOURCE = 2_000_000
 #: The default largest RK4 step [s] (the thesis's fixed step).
 DEFAULT_STEP_S = 5e-4
@@ -149,11 +152,12 @@ def find_compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
+def compile_functions(funcs: list, tag: str, stats: dict, flags=None) -> list | None:
     """The Functions `funcs` (SX, dense) compiled into one shared library and loaded with
     casadi.external (same names, inputs and outputs), or None without a compiler (or when
     compiling fails; one line on stderr). `stats` accumulates compile_s, libraries_compiled,
-    libraries_reused and the compiler."""
+    libraries_reused and the compiler. `flags`: the compiler flags (default CFLAGS, -O0
+    for a source above LARGE_SOURCE)."""
     t0 = time.perf_counter()
     cc = find_compiler()
     stats["compiler"] = cc
@@ -162,8 +166,9 @@ def compile_functions(funcs: list, tag: str, stats: dict) -> list | None:
                   "interpreted (about 2-3x slower); install gcc to compile it")
         return None
     src = c_source(funcs, tag)
-    flags = CFLAGS if len(src) <= LARGE_SOURCE else ("-O0", *CFLAGS[1:])
-    stats["cflags"] = " ".join(flags)
+    if flags is None:
+        flags = CFLAGS if len(src) <= LARGE_SOURCE else ("-O0", *CFLAGS[1:])
+        stats["cflags"] = " ".join(flags)
     key = hashlib.sha256("\0".join([src, cc, " ".join(flags), ca.__version__]).encode())
     d = cache_dir()
     so = d / f"{tag}_{key.hexdigest()[:24]}.so"

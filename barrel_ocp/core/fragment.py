@@ -53,6 +53,8 @@ class Variable:
     source: str = ""                # parameters: thesis equation, appendix or spec choice
     scale: float | None = None      # parameters: typical magnitude where the value may be 0
                                     # (scales its sensitivity column; see HybridIntegrator.run)
+    smooth: bool = False            # inputs: the signal is continuous across samples (a
+                                    # piecewise polynomial): a new sample is no step
     fragment: "Fragment | None" = None
 
 
@@ -167,9 +169,12 @@ class Fragment:
     def algebraic(self, name, unit="", doc="") -> ca.SX:
         return self._declare(name, "algebraic", unit, doc).sym
 
-    def input(self, name, unit="", doc="") -> ca.SX:
-        """An external input signal, given to the integrator as a sampled time series."""
-        return self._declare(name, "input", unit, doc).sym
+    def input(self, name, unit="", doc="", smooth=False) -> ca.SX:
+        """An external input signal, given to the integrator as a sampled time series,
+        held on each grid interval. `smooth`: the samples are the coefficients of a signal
+        that is continuous across grid points (a piecewise polynomial in time), so a new
+        sample is not a step: no mode-entry check at it (`hybrid`)."""
+        return self._declare(name, "input", unit, doc, smooth=smooth).sym
 
     def parameter(self, name, unit="", default=None, doc="", source="",
                   bounds=(-float("inf"), float("inf")), scale=None, at_least=None) -> ca.SX:

@@ -186,9 +186,10 @@ class _ModeFns:
         key = (M, dt)
         if key not in self._chunks:
             # CVODES in CasADi 3.8 fails at jumps of a piecewise-constant input on an
-            # output grid (CasADi's tracker, #3189); IDAS handles them, so systems with inputs
-            # use IDAS for chunks (the short constant-input steps stay on CVODES).
-            plugin = "idas" if self.dae_chunk["u"].numel() else "cvodes"
+            # output grid (CasADi's tracker, #3189); IDAS handles them, so systems with step
+            # inputs use IDAS for chunks (the short constant-input steps stay on CVODES).
+            # Smooth inputs (a road's piecewise polynomial) have no jumps: CVODES.
+            plugin = "idas" if self.hi.system.step_inputs.any() else "cvodes"
             t0 = _time.perf_counter()
             self._chunks[key] = ca.integrator("chunk", plugin, self.dae_chunk, 0.0,
                                               [dt * (k + 1) for k in range(M)], self.opts)
@@ -272,7 +273,11 @@ class _RK4Fns(_ModeFns):
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
             # (one step compiled, composed nsub times: one library serves every nsub)
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split()])
-            lib = fixed_step.compile_functions(funcs, tag, hi.build_stats)
+            lib = fixed_step.compile_functions(funcs[:5], tag, hi.build_stats)
+            if lib is not None and funcs[5:]:      # the resets, once per event: -O0
+                cold = fixed_step.compile_functions(funcs[5:], tag + "_resets", hi.build_stats,
+                                                    fixed_step.COLD_CFLAGS)
+                lib = lib + cold if cold is not None else None
         else:
             lib = None
         (step, self.jac, self.f, self.g, self.noise), self.resets = (lib or funcs)[:5], \
@@ -574,6 +579,10 @@ class HybridIntegrator:
             res.stats["fallback"] = str(e)
             return res
 
+    def grid(self, duration, t0=0.0) -> np.ndarray:
+        """The output grid of a run of `duration` [s] from `t0` (`_grid`)."""
+        return self._grid(duration, t0)
+
     def _grid(self, duration, t0) -> np.ndarray:
         """t0 + k dt up to t0 + duration; a last, shorter interval if duration is not a
         multiple of dt (within 1e-9 of one it is rounded to it)."""
@@ -680,6 +689,7 @@ class _Run:
 
     def __init__(self, hi: HybridIntegrator, tg, p, u, Ep, ns, cs, nsub=None):
         self.hi, self.tg, self.p, self.u, self.Ep, self.ns = hi, tg, p, u, Ep, ns
+        self.step_u = hi.system.step_inputs
         self.nsub = self.nsub0 = nsub    # RK4 steps per output interval, None for CVODES
         self.cs = cs        # column scales of the sensitivities (`_aug_x0`)
         self.n = hi.nominal
@@ -716,8 +726,10 @@ class _Run:
             raise KeyboardInterrupt
         return out
 
-    def part(self, fn, ta, xa, tb, ua, Sa=None):
-        """Integrate from (ta, xa) to tb with input ua held; returns xb (and Sb)."""
+    def part(self, fn, ta, xa, tb, ua, Sa=None, check=True):
+        """Integrate from (ta, xa) to tb with input ua held; returns xb (and Sb).
+        `check` False: an RK4 piece without its error test (`_checked_part`), for the
+        iterates of event location, whose accepted end is integrated again with it."""
         self.stats["part_calls"] += 1
         pp = np.concatenate([self.p, [ta, tb - ta]])
         xs = xa / self.n
@@ -728,6 +740,8 @@ class _Run:
             if not np.all(np.isfinite(r["xf"])):
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
                                  f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
+            if not check:
+                return r["xf"].ravel() * self.n
             return self._checked_part(fn, ta, tb, xs, pp, ua, r["xf"].ravel()) * self.n
         F = fn.sens("part", self.ns)
         r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
@@ -897,7 +911,7 @@ class _Run:
                 c = b - fb * (b - a) / (fb - fa)
                 if not (a < c < b):
                     c = 0.5 * (a + b)
-                xc = self.part(fn, ta, xa, c, ua)
+                xc = self.part(fn, ta, xa, c, ua, check=False)
                 fc = self.guards(fn, c, xc, ua)[0][j]
                 if fc < 0:
                     b, fb = c, fc
@@ -925,7 +939,7 @@ class _Run:
         starts at zero and is negative at every sample is searched geometrically towards
         the start; if it is negative arbitrarily close to it, the crossing is taken at
         the first sample (a zero-length excursion)."""
-        g_at = lambda c: self.guards(fn, c, self.part(fn, ta, xa, c, ua), ua)[0][j]
+        g_at = lambda c: self.guards(fn, c, self.part(fn, ta, xa, c, ua, check=False), ua)[0][j]
         pos = (ta, ga) if ga > tol else None
         first_neg = None
         for c in np.linspace(ta, tb, 9)[1:-1]:
@@ -983,8 +997,9 @@ class _Run:
         M = M_max
         fallback_until = 0
         while k < nt - 1:
-            if on_grid and k and self.u.shape[1] and np.any(self.u[k] != self.u[k - 1]):
-                # An input step may push a guard past zero: check as on entry.
+            if on_grid and k and np.any((self.u[k] != self.u[k - 1])[self.step_u]):
+                # An input step may push a guard past zero: check as on entry. (A smooth
+                # input's new sample continues the same signal: no step.)
                 x, S = self.enter_with_sens(tg[k], x, S, None, self.u[k], None)
                 X[k], mode_idx[k] = x, mode_index()
                 if S is not None:
@@ -1198,8 +1213,8 @@ class _Run:
         """Local error of RK4 results `coarse` from the half steps' `fine` (scaled states,
         last axis): (coarse - fine) 16/15 in CVODES's weighted RMS norm with the RK4
         tolerances (1 = at the tolerance)."""
-        w = self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol
-        return np.sqrt(np.mean(((coarse - fine) * (16 / 15) / w) ** 2, axis=-1))
+        d = (coarse - fine) * (16 / 15) / (self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol)
+        return np.sqrt(np.einsum("...i,...i->...", d, d) / d.shape[-1])
 
     def _cvodes_chunk(self, k, x, m, t_cur):
         """CVODES over the m intervals from grid point k."""
@@ -1245,7 +1260,7 @@ class _Run:
         G = lambda uu: (lambda r: (r["g"], r["gdot"]))(
             self.hi.call(fn.gmap(n + 1), t=T[None, :], x=XX.T, p=self.p, u=uu))
         g, gd = G(U.T)
-        if U.shape[1]:       # guards at interval ends with the interval's own input
+        if self.step_u.any():    # guards at interval ends with the interval's own input
             ge, gde = G(np.vstack([U[:1], U[:-1]]).T)
         else:
             ge, gde = g, gd

@@ -97,7 +97,8 @@ def _axis(model, speed_kmh, road, hull, dff, dither, gains):
     if gains is not None and not isinstance(gains, dict):
         gains = read_gains(gains)
     axis = ElevationAxis(model or "elevation_axis", road=road, hull=hull, dff=dff,
-                         dither=dither, overrides=gains, integrator="rk4")
+                         dither=dither, overrides=gains, integrator="rk4",
+                         sampled_road=False)       # an FMU has no inputs: the road's own sum
     p = axis.param_vector(road_overrides(axis, speed_kmh))
     s = axis.system
     fixed = {"controller.k_s": "the spool scale derived at export from the valve, cylinder, "

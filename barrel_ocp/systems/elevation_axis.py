@@ -32,16 +32,18 @@ from ..config.model_file import load_model
 DFF_CHOICES = ("thesis", "derived", "none")
 
 
-def build(profile=None, hull=None, reference="zero", gyro_noise=None):
+def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_road=False):
     """Assemble the elevation axis. `profile`/`hull`: road objects (None: the sine road
     on the model's amplitude/wavelength parameters with the point-contact hull).
+    `sampled_road`: an ISO 8608 road enters as sampled signals (`road.SampledRoad`; the
+    system's attribute `sampled_road`, None otherwise), not as its harmonic sum.
     `gyro_noise`: None (off) or a seed: both gyros get a GyroNoise realisation, the
     barrel's from seed 2 s and the hull's from 2 s + 1 (independent, reproducible)."""
     from ..components.sensors import GyroNoise
     nb, nh = (None, None) if gyro_noise is None else \
         (GyroNoise(2 * int(gyro_noise)), GyroNoise(2 * int(gyro_noise) + 1))
     top = Fragment("axis", "elevation axis of a main battle tank's barrel")
-    road = top.add(road_source("road", profile, hull))
+    road = top.add(road_source("road", profile, hull, sampled=sampled_road))
     joint = top.add(TrunnionJoint("joint"))
     barrel = top.add(Inertia("barrel"))
     unb = top.add(Unbalance("unbalance"))
@@ -69,7 +71,9 @@ def build(profile=None, hull=None, reference="zero", gyro_noise=None):
     top.connect(P(gh, "out"), P(ctl, "omega_hull"))
     top.connect(P(lp, "out"), P(ctl, "p_load"))
     top.connect(P(ctl, "demand"), P(valve, "demand"))
-    return assemble(top)
+    system = assemble(top)
+    system.sampled_road = getattr(road, "sampled_road", None)
+    return system
 
 
 def spool_scale(v: dict, theta_r=0.0) -> float:
@@ -137,12 +141,18 @@ class ElevationAxis:
         largest step (HybridIntegrator).
     gyro_noise : None (off, the default) or an integer seed: the gyros' angle random walk
         and bias instability (the model file's gyro_*.arw, bias_instability) on.
+    sampled_road : an ISO 8608 road enters the model as sampled signals (the default,
+        True; `road.SampledRoad`: a quintic per grid interval and contact point, exact to
+        the bound in the run's stats) rather than as its 200-harmonic sum in every
+        right-hand side and guard (False: the FMU export, which has no inputs). Runs
+        with sensitivities with respect to the road's own parameters (speed, phases,
+        level, station positions) need False.
     """
 
     def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
                  reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
                  chunk=200, quadratures=None, integrator="cvodes", rk4_step=None,
-                 gyro_noise=None):
+                 gyro_noise=None, sampled_road=True):
         self.model = load_model(model)
         opt = self.model.section("options")
         self.options = opt
@@ -178,7 +188,7 @@ class ElevationAxis:
                 gyro_noise, int) or gyro_noise < 0):
             raise InputError(f"gyro noise seed {gyro_noise!r} must be an integer >= 0")
         self.gyro_noise = gyro_noise
-        self.system = build(profile, hull_obj, reference, gyro_noise)
+        self.system = build(profile, hull_obj, reference, gyro_noise, sampled_road)
         try:        # the states' typical magnitudes (the integrator's scaling)
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
@@ -208,6 +218,7 @@ class ElevationAxis:
             quadratures=quadratures(self.system) if quadratures else None,
             integrator=integrator, rk4_step=rk4_step)
         self._x0_fn = self._initial_state_function()
+        self._road_fn, self.road_params = self._road_function()
 
     # ---- parameters ---------------------------------------------------------------------
     def _check(self, v):
@@ -260,9 +271,12 @@ class ElevationAxis:
         hx = [s.var_by_name[n].sym for n in x0]
         hv = [ca.SX(v) for v in x0.values()]
 
+        sr = s.sampled_road        # its inputs at t = 0: the exact road there
+        ux, uv = (sr.symbols(), sr.exact_inputs(0.0)) if sr is not None else ([], [])
+
         def at0(name):
             e = ca.substitute(vals[s.value_names.index(name)], tsym, 0.0)
-            return ca.substitute([e], hx, hv)[0] if hx else e
+            return ca.substitute([e], hx + ux, hv + uv)[0] if hx or ux else e
         th_h, w_h = at0("road.theta"), at0("road.omega")
         al_h, a_n = at0("road.alpha"), at0("road.a_n")
         th_r = -th_h                                       # barrel on target: theta = 0
@@ -312,6 +326,32 @@ class ElevationAxis:
         w, q = static_state(spec, rd0, weight=False)
         return {"road.body.z": z, "road.body.w_z": w, "road.body.theta": th, "road.body.q": q}
 
+    def _road_function(self):
+        """(Function p -> (contact starts s0 [m], speeds [m/s], phases [rad], gd_n0 [m^3]),
+        names of the parameters it depends on) for the sampled road; (None, [])
+        without one."""
+        s, sr = self.system, self.system.sampled_road
+        if sr is None:
+            return None, []
+        ex = sr.exact
+        outs = [ca.vertcat(*[c[0] for c in sr.contacts]), ca.vertcat(*[c[1] for c in sr.contacts]),
+                ca.SX(ex._phases), ca.SX(ex._gd_n0)]
+        allo = ca.vertcat(*outs)
+        names = [n for n in s.param_names if ca.depends_on(allo, s.var_by_name[n].sym)]
+        self._road_perm = [s.input_names.index(s.name_of_sym[str(x)]) for x in sr.symbols()]
+        return ca.Function("road_contacts", [s.p], outs), names
+
+    def road_inputs(self, p, tg) -> tuple[np.ndarray, float]:
+        """(input samples (len(tg), nu), interpolation error bound [m]) of the sampled
+        road on the grid `tg` for the parameter vector `p`; (None, 0) without one."""
+        if self._road_fn is None:
+            return None, 0.0
+        s0, v, ph, gd = (np.array(o, float).ravel() for o in self._road_fn(p))
+        V, bound = self.system.sampled_road.samples(tg, list(zip(s0, v)), ph, float(gd[0]))
+        U = np.empty((len(tg), len(self.system.input_names)))
+        U[:, self._road_perm] = V
+        return U, bound
+
     def initial_state(self, p) -> np.ndarray:
         return np.array(self._x0_fn(p)[0]).ravel()
 
@@ -335,9 +375,17 @@ class ElevationAxis:
                              f"cannot start on target: theta_r(0) = {th0:.4g} rad is beyond the stops "
                              f"[{lo:.4g}, {hi:.4g}] rad; use a gentler road or start point")
         x0s = self.initial_state_sens(p, sens) if sens else None
-        return self.integrator.run(duration, x0=x0, params=p, sens=sens, x0_sens=x0s,
-                                   progress=progress, sens_scale=sens_scale,
-                                   integrator=integrator)
+        bad = [n for n in (sens or []) if n in self.road_params]
+        if bad:
+            raise InputError(f"sensitivity w.r.t. {', '.join(bad)}: the sampled road's "
+                             "samples depend on it; build the axis with sampled_road=False")
+        u, bound = self.road_inputs(p, self.integrator.grid(duration))
+        res = self.integrator.run(duration, x0=x0, params=p, u=u, sens=sens, x0_sens=x0s,
+                                  progress=progress, sens_scale=sens_scale,
+                                  integrator=integrator)
+        if u is not None:
+            res.stats["road_sample_error_bound_m"] = bound
+        return res
 
     def describe_road(self) -> dict:
         if self.profile is None:

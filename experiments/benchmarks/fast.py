@@ -85,7 +85,7 @@ def case_run(c, repeats, lsoda, interp):
     out["rk4_s"], r = timed(ax, D, ov, repeats)
     ax.run(0.2, ov, integrator="cvodes")            # CVODES's integrators built
     out["cvodes_s"], rc = timed(ax, D, ov, 1, integrator="cvodes")   # long: timed once
-    tight_ax = ElevationAxis(rtol=1e-10, atol=1e-12, **kw)
+    tight_ax = ElevationAxis(rtol=1e-10, atol=1e-12, sampled_road=False, **kw)   # the exact road
     rt = tight_ax.run(D, ov)
     pt = peak(tight_ax, rt)
     out.update(events=len(r.events), peak_tight_mrad=pt,
@@ -101,6 +101,7 @@ def case_run(c, repeats, lsoda, interp):
         out["interp_same_events"] = same_events(ri, rt)
     if lsoda:
         sh = ScipyHybrid(ax, ov, "LSODA", hi.solver_opts["reltol"], hi.solver_opts["abstol"])
+        sh.set_inputs(D)           # the sampled road's inputs, as `ax.run` makes them
         sh.fast(ax.system.initial_mode)
         t0 = time.perf_counter()
         try:

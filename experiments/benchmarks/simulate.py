@@ -156,8 +156,8 @@ class Fast:
     """A CasADi Function (t, x, p, u) -> outputs called through its buffer interface with
     p and u fixed: a few microseconds per call instead of CasADi's ~0.2 ms Python call."""
 
-    def __init__(self, F, p, nu=0):
-        self.F = F
+    def __init__(self, F, p, nu=0, U=None, dt=None):
+        self.F, self.U, self.dt = F, U, dt    # U: input samples per grid interval of dt
         self.buf, self.trigger = F.buffer()
         self.t, self.x = np.zeros(1), np.zeros(F.size1_in(1))
         self.p, self.u = np.array(p, float), np.zeros(max(nu, 1))
@@ -174,6 +174,8 @@ class Fast:
     def __call__(self, t, x):
         self.t[0] = t
         self.x[:] = x
+        if self.U is not None:
+            self.u[:] = self.U[min(max(int(t / self.dt), 0), len(self.U) - 2)]
         self.trigger()
         self.calls += 1
         return self.out
@@ -191,6 +193,7 @@ class ScipyHybrid:
         self.method, self.rtol = method, rtol
         self.atol = atol * self.hi.nominal             # the project's atol is on x / nominal
         self._fast = {}
+        self.U = None           # the sampled road's inputs (`ElevationAxis.road_inputs`)
         self.nfev = self.njev = self.nlu = 0
         self.events = []
 
@@ -198,15 +201,28 @@ class ScipyHybrid:
         if mode not in self._fast:
             fn = self.hi.fns(mode)
             t, x = ca.SX.sym("t"), ca.SX.sym("x", self.hi.nx)
-            p, u = ca.SX.sym("p", len(self.p)), ca.SX.sym("u", 0)
+            nu = len(self.sys.input_names)
+            p, u = ca.SX.sym("p", len(self.p)), ca.SX.sym("u", nu)
             J = ca.Function("J", [t, x, p, u],
                             [ca.densify(ca.jacobian(fn.f(t, x, p, u), x))])
-            self._fast[mode] = (fn, Fast(fn.f, self.p), Fast(J, self.p),
-                                Fast(fn.g, self.p) if fn.ng else None)
+            kw = dict(nu=nu, U=self.U, dt=self.ax.dt)
+            self._fast[mode] = (fn, Fast(fn.f, self.p, **kw), Fast(J, self.p, **kw),
+                                Fast(fn.g, self.p, **kw) if fn.ng else None)
         return self._fast[mode]
 
+    def set_inputs(self, duration):
+        """The sampled road's inputs on the run's grid (before timing a run of `duration`)."""
+        dt = self.ax.dt
+        self.U = self.ax.road_inputs(self.p, dt * np.arange(int(round(duration / dt)) + 1))[0]
+        self._fast = {}
+
+    def u_at(self, t):
+        if self.U is None:
+            return np.zeros(0)
+        return self.U[min(max(int(t / self.ax.dt), 0), len(self.U) - 2)]
+
     def gtol(self, fn, t, x):
-        gx = np.array(fn.gjac(t, x, self.p, np.zeros(0))[1])
+        gx = np.array(fn.gjac(t, x, self.p, self.u_at(t))[1])
         return self.hi.solver_opts["abstol"] * (np.abs(gx) @ self.hi.nominal)
 
     def enter(self, t, x, mode, j=None):
@@ -239,7 +255,7 @@ class ScipyHybrid:
             chain += 1
             if chain > self.hi.max_chain:
                 raise RuntimeError(f"scipy baseline: chattering at t = {t}")
-            x = np.array(fn.resets[j](t, x, self.p, np.zeros(0))[0]).ravel()
+            x = np.array(fn.resets[j](t, x, self.p, self.u_at(t))[0]).ravel()
             self.events.append((float(t), guard.name))
             mode, j = target, None
             visited.append(mode)
@@ -250,6 +266,8 @@ class ScipyHybrid:
         tg = dt * np.arange(n + 1)
         X = np.empty((n + 1, self.hi.nx))
         M = np.empty(n + 1, dtype=object)
+        if self.ax.system.input_names and self.U is None:
+            self.set_inputs(duration)
         x = self.ax.initial_state(self.p)
         x, mode = self.enter(0.0, x, self.sys.initial_mode)
         X[0], M[0] = x, mode
@@ -289,7 +307,8 @@ class ScipyHybrid:
         for m in modes:
             sel = np.nonzero([mm == m for mm in M])[0]
             f = self.hi.value_function(m, ["barrel.flange.phi", "reference.theta_ref"])
-            v = np.array(f(tg[sel][None, :], X[sel].T, self.p, np.zeros((0, len(sel)))))
+            uu = np.zeros((0, len(sel))) if self.U is None else self.U[sel].T
+            v = np.array(f(tg[sel][None, :], X[sel].T, self.p, uu))
             e[sel] = v[0] - v[1]
         return tg, X, e
 
