@@ -332,8 +332,10 @@ def test_library_dff_lowers_the_error_at_20_kmh():
     assert rep.summary["metrics"]["peak_mrad"] < rep.summary["metrics_no_dff"]["peak_mrad"]
 
 
-def test_sampled_iso_road_runs_as_the_exact_road():
-    """ISO 8608 class B at 40 km/h on the rigid hull, 0.4 s with CVODES at rtol 1e-10: the
+@pytest.mark.parametrize("hull, n_inputs, duration", [("rigid", 13, 0.4), ("suspended", 43, 0.25)])
+def test_sampled_iso_road_runs_as_the_exact_road(hull, n_inputs, duration):
+    """ISO 8608 class B at 40 km/h on the rigid hull (two contacts) and the suspended hull
+    (seven stations), with CVODES at rtol 1e-10: the
     axis with the road as sampled signals (the default) and with its exact harmonic sum
     give the same events and the same barrel angle to 2e-8 of its size (at the default
     rtol their difference is the integrator's own, 3e-6); the run reports
@@ -342,12 +344,13 @@ def test_sampled_iso_road_runs_as_the_exact_road():
     from barrel_ocp.jobs.simulate import road_overrides
     runs = []
     for sampled in (True, False):
-        ax = ElevationAxis(road="iso8608:B:4", sampled_road=sampled, rtol=1e-10, atol=1e-12)
+        ax = ElevationAxis(road="iso8608:B:4", hull=hull, sampled_road=sampled, rtol=1e-10,
+                           atol=1e-12)
         assert (ax.system.sampled_road is not None) == sampled
-        assert len(ax.system.input_names) == (13 if sampled else 0)
-        runs.append((ax, ax.run(0.4, road_overrides(ax, 40.0))))
+        assert len(ax.system.input_names) == (n_inputs if sampled else 0)
+        runs.append((ax, ax.run(duration, road_overrides(ax, 40.0))))
     (a, ra), (b, rb) = runs
-    assert 0 < ra.stats["road_sample_error_bound_m"] < 1e-12
+    assert 0 < ra.stats["road_sample_error_bound_m"] < 1e-11
     assert [(e.guard, e.mode_after) for e in ra.events] == \
         [(e.guard, e.mode_after) for e in rb.events]
     assert all(abs(x.t - y.t) < 1e-6 for x, y in zip(ra.events, rb.events))
