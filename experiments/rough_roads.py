@@ -20,8 +20,9 @@ Runs (dither on, the model file's disturbance feed-forward):
   3. what limits each tuned gain set: the active constraints and bounds at its optimum
      with their multipliers (the `kkt` entry of the tune summary.json beside the gains
      file), and its stopping rule.
-Prints the tables (and writes them to experiments/out/rough_roads/rough_roads.md and
-rough_roads.json; with --write-docs to docs/results/rough_roads.md).
+Prints the tables (and writes them to OUT/rough_roads.md and rough_roads.json, OUT
+experiments/out/rough_roads unless --out; with --write-docs to docs/results/DOCS.md,
+DOCS rough_roads unless --docs).
 """
 from __future__ import annotations
 
@@ -87,7 +88,7 @@ def error_table(res) -> tuple[str, list]:
     return "\n".join(rows), data
 
 
-def spectra(hulls, speed, road, duration):
+def spectra(hulls, speed, road, duration, out_dir=OUT):
     out, curves = {}, {}
     for hull in hulls:
         r = simulate(speed, duration, road=road, hull=hull)
@@ -108,7 +109,7 @@ def spectra(hulls, speed, road, duration):
     ax.set_ylabel("hull pitch-rate PSD [(rad/s)$^2$/Hz]")
     ax.set_title(f"{road}, {speed:g} km/h")
     ax.legend()
-    save(fig, OUT / "spectra.png")
+    save(fig, out_dir / "spectra.png")
     return out
 
 
@@ -134,7 +135,9 @@ def main(argv=None):
     ap.add_argument("--no-table2", action="store_true", help="only the --gains files")
     ap.add_argument("--no-spectra", action="store_true")
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
-    ap.add_argument("--write-docs", action="store_true", help="write docs/results/rough_roads.md")
+    ap.add_argument("--write-docs", action="store_true", help="write docs/results/DOCS.md")
+    ap.add_argument("--docs", default="rough_roads", help="DOCS (default rough_roads)")
+    ap.add_argument("--out", default=str(OUT), help=f"output directory (default {OUT})")
     a = ap.parse_args(argv)
     files = [Path(g).resolve() for g in a.gains]
     for g in files:
@@ -143,15 +146,16 @@ def main(argv=None):
     gains = ([] if a.no_table2 else ["table2"]) + [g.as_posix() for g in files]
     if not gains:
         sys.exit("no gain set: drop --no-table2 or pass --gains")
-    OUT.mkdir(parents=True, exist_ok=True)
+    out_dir = Path(a.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
     settle = min(2.0, a.duration / 2)
-    spec = OUT / "spec.toml"
+    spec = out_dir / "spec.toml"
     q = lambda xs: json.dumps(list(xs))
     spec.write_text(SPEC.format(duration=a.duration, settle=settle, speeds=q(a.speeds),
                                 roads=q(f"iso8608:{c}" for c in a.classes), last_seed=10 + a.seeds,
                                 hulls=q(a.hulls), gains=q(gains)))
     try:
-        res = sweep(spec, OUT, workers=a.workers)
+        res = sweep(spec, out_dir, workers=a.workers)
     except BarrelError as e:
         sys.exit(f"rough_roads: {e}")
     table, data = error_table(res)
@@ -164,7 +168,8 @@ def main(argv=None):
     out = {"errors": data}
     if not a.no_spectra:
         road = f"iso8608:{'C' if 'C' in a.classes else a.classes[0]}:11"
-        sp = spectra(a.hulls, 40.0 if 40.0 in a.speeds else a.speeds[-1], road, max(a.duration, 10.0))
+        sp = spectra(a.hulls, 40.0 if 40.0 in a.speeds else a.speeds[-1], road, max(a.duration, 10.0),
+                     out_dir)
         out["spectra"] = sp
         parts += ["\n## Hull pitch rate (" + road + ", Table 2 gains)\n",
                   "| hull | power below 3 Hz | median frequency [Hz] | RMS rate [mrad/s] |",
@@ -186,10 +191,10 @@ def main(argv=None):
                      f"{act or 'none'}.")
     text = "\n".join(parts) + "\n"
     print(text)
-    (OUT / "rough_roads.md").write_text(text)
-    io.write_json(OUT / "rough_roads.json", out)
+    (out_dir / "rough_roads.md").write_text(text)
+    io.write_json(out_dir / "rough_roads.json", out)
     if a.write_docs:
-        (ROOT / "docs" / "results" / "rough_roads.md").write_text(text)
+        (ROOT / "docs" / "results" / f"{a.docs}.md").write_text(text)
 
 
 if __name__ == "__main__":
