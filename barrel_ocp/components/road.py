@@ -380,7 +380,7 @@ class SampledRoad(RoadProfile):
     the symbolic height for the initial state (`exact_inputs`). A contact is a call of
     `height(s)` with `s` affine in time, s = s0(p) + v(p) t; each distinct (s0, v) gets the
     inputs y<j>_c0..c5 (coefficients of (t - t_ref)^m), one shared t_ref [s].
-    Interpolation error (interval dt): at most `hermite_error_bound` (4e-13 m on class B at
+    Interpolation error (interval dt): at most `hermite_error_bound` (9.5e-13 m on class B at
     40 km/h and dt = 1 ms); `samples` refuses an interval above 1e-9 of the RMS height."""
 
     kind = "sampled"
