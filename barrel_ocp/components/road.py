@@ -380,12 +380,15 @@ class SampledRoad(RoadProfile):
     the symbolic height for the initial state (`exact_inputs`). A contact is a call of
     `height(s)` with `s` affine in time, s = s0(p) + v(p) t; each distinct (s0, v) gets the
     inputs y<j>_c0..c5 (coefficients of (t - t_ref)^m), one shared t_ref [s].
-    Interpolation error (interval dt): at most `hermite_error_bound` (9.5e-13 m on class B at
-    40 km/h and dt = 1 ms); `samples` refuses an interval above 1e-9 of the RMS height."""
+    Interpolation error (interval dt): the heights at most `hermite_error_bound` (9.5e-13 m
+    on class B at 40 km/h and dt = 1 ms); the accelerations, second derivatives of the
+    quintics, within about (w_max dt)^4 / 1920 of their size, w_max = 2 pi n_max v (the
+    second derivative of the error tau^3 (tau - dt)^3 f^(6) / 720; 8e-7 on class B at 40
+    km/h): `samples` refuses an interval where that exceeds MAX_ACCEL_RELATIVE_ERROR."""
 
     kind = "sampled"
-    #: the largest allowed interpolation error bound, relative to the road's RMS height
-    MAX_RELATIVE_ERROR = 1e-9
+    #: the largest allowed relative error of the sampled accelerations, (w_max dt)^4 / 1920
+    MAX_ACCEL_RELATIVE_ERROR = 1e-4
 
     def __init__(self, exact: "ISO8608Road", frag):
         from ..core import time as t
@@ -464,12 +467,14 @@ class SampledRoad(RoadProfile):
             bound = max(bound, self.exact.hermite_error_bound(float(h.max()), abs(v), gd_n0))
         U = np.column_stack(cols)
         U = np.vstack([U, U[-1:]])
-        rms = math.sqrt(self.exact.variance() * float(gd_n0) / self.exact.gd_n0)
-        if bound > self.MAX_RELATIVE_ERROR * max(rms, 1e-12):
+        v_max = max(abs(v) for _, v in contacts)
+        acc = (TWO_PI * self.exact.n_max * v_max * float(h.max())) ** 4 / 1920.0
+        if acc > self.MAX_ACCEL_RELATIVE_ERROR:
             raise InputError(f"sampled road: the grid interval {h.max():g} s is too long for "
-                             f"the road at {max(abs(v) for _, v in contacts):g} m/s "
-                             f"(interpolation error up to {bound:.2e} m, "
-                             f"{bound / rms:.1e} of the RMS height); use a shorter dt_s")
+                             f"the road at {v_max:g} m/s (the hull accelerations from the "
+                             f"samples would be off by up to {acc:.1e} of their size, allowed "
+                             f"{self.MAX_ACCEL_RELATIVE_ERROR:g}); use a dt_s below "
+                             f"{h.max() * (self.MAX_ACCEL_RELATIVE_ERROR / acc) ** 0.25:.3g} s")
         return U, bound
 
 
@@ -877,7 +882,7 @@ def road_source(name="road", profile=None, hull=None, sampled=False):
         if hull.spec is None:
             raise InputError("suspended hull: no suspension parameters (the model file's "
                              "[suspension] table)")
-        return suspended_hull(name, profile, hull.spec, SineRoad, sampled)
+        return suspended_hull(name, profile, hull.spec, SineRoad, on_fragment, sampled)
 
     hl = hull if hull is not None or profile is None else profile.default_hull()
     # The point contact's acceleration is the road's third derivative, which the sampled

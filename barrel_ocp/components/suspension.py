@@ -262,21 +262,25 @@ class Station(Fragment):
         self.output("c", c)
 
 
-def suspended_hull(name, profile, spec: SuspensionSpec, make_sine, sampled=False):
+def suspended_hull(name, profile, spec: SuspensionSpec, make_sine, road_on=None,
+                   sampled=False):
     """The suspended hull as the axis's road fragment `name`: parameters speed, amplitude,
     wavelength (as `road_source`), children body and wheel1..wheelN, and the hull port:
     the ROTATIONAL flange with the body's pitch, rate and acceleration, SIGNAL ports a_n
     (the trunnion's vertical acceleration) and kappa (the pitch). `make_sine(le, lam)`
-    builds the sine road when `profile` is None. Outputs theta, omega, alpha, a_n,
+    builds the sine road when `profile` is None, `road_on(profile, frag, sampled)` puts a
+    profile on the fragment (`road.on_fragment`; None: on its parameters alone). Outputs theta, omega, alpha, a_n,
     height (of the trunnion) and z (bounce). `sampled`: an ISO 8608 road as sampled
     signals (`road.SampledRoad`, the fragment's attribute `sampled_road`)."""
-    from .road import on_fragment
     top = Fragment(name, suspended_hull.__doc__)
     v = top.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))
     le = top.parameter("amplitude", "m", doc="sine road amplitude", bounds=(0, 10))
     lam = top.parameter("wavelength", "m", doc="sine road wavelength", bounds=(1e-3, 1e6))
     got = [] if sampled else None
-    prof = on_fragment(profile, top, got) if profile is not None else make_sine(le, lam)
+    if profile is None:
+        prof = make_sine(le, lam)
+    else:
+        prof = road_on(profile, top, got) if road_on else profile.parametric(top)
     top.sampled_road = got[0] if got else None
     body = top.add(HullBody("body", spec.stations))
     x_rear = body.x[-1]
