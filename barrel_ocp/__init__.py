@@ -35,7 +35,10 @@ Importing the package does nothing else: the names below load their modules on f
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING
+
+#: False at run time (as typing.TYPE_CHECKING, without importing typing: the command line's
+#: SIGINT handler goes in after this module, so it is kept light).
+TYPE_CHECKING = False
 
 __version__ = "0.1.0"
 

@@ -147,7 +147,9 @@ def test_sigint_while_starting_exits_130(tmp_path, fraction):
     t_handler = wall([sys.executable, "-c", "import barrel_ocp.cli"])
     t_started = wall([os.path.join(os.path.dirname(sys.executable), "barrel-ocp"), "--version"])
     p = _cli(["simulate", "--speed", "40", "--no-plots", "--out", "out"], tmp_path)
-    time.sleep(t_handler + fraction * max(t_started - t_handler, 0.0))
+    # (half of t_handler again as margin: a start-up slower than the timed one by tens of
+    # ms put the signal before the handler once; later, main's handler says the same)
+    time.sleep(1.5 * t_handler + fraction * max(t_started - t_handler, 0.0))
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
