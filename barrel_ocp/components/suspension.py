@@ -268,10 +268,11 @@ def suspended_hull(name, profile, spec: SuspensionSpec, make_sine, road_on=None,
     wavelength (as `road_source`), children body and wheel1..wheelN, and the hull port:
     the ROTATIONAL flange with the body's pitch, rate and acceleration, SIGNAL ports a_n
     (the trunnion's vertical acceleration) and kappa (the pitch). `make_sine(le, lam)`
-    builds the sine road when `profile` is None, `road_on(profile, frag, sampled)` puts a
-    profile on the fragment (`road.on_fragment`; None: on its parameters alone). Outputs theta, omega, alpha, a_n,
-    height (of the trunnion) and z (bounce). `sampled`: an ISO 8608 road as sampled
-    signals (`road.SampledRoad`, the fragment's attribute `sampled_road`)."""
+    builds the sine road when `profile` is None; `road_on(profile, frag, sampled)` puts a
+    profile on the fragment (`road.on_fragment`; None: on its parameters alone). Outputs
+    theta, omega, alpha, a_n, height (of the trunnion) and z (bounce). `sampled`: an
+    ISO 8608 road as sampled signals (`road.SampledRoad`, the fragment's attribute
+    `sampled_road`)."""
     top = Fragment(name, suspended_hull.__doc__)
     v = top.parameter("speed", "m/s", doc="vehicle speed", bounds=(1e-6, 100 / 3.6))
     le = top.parameter("amplitude", "m", doc="sine road amplitude", bounds=(0, 10))
