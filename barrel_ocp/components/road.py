@@ -309,8 +309,7 @@ class ISO8608Road(RoadProfile):
         `phases` [rad] and `gd_n0` [m^3] in place of this realisation's (another seed or
         class on the same grid, as `parameter_values`)."""
         ph = self.phases if phases is None else np.asarray(phases, float)
-        amp = self.amplitudes if gd_n0 is None else \
-            self.amplitudes * math.sqrt(float(gd_n0) / self.gd_n0)
+        amp = self._amplitudes(gd_n0)
         w = TWO_PI * self.frequencies
         flat = np.asarray(s, dtype=float).ravel()
         out = np.empty((flat.size, 3))
@@ -337,9 +336,13 @@ class ISO8608Road(RoadProfile):
         """Bound [m] on the error of the quintic Hermite interpolation of the height in time
         on intervals of `dt` [s] at `speed` [m/s] (`SampledRoad`): the sum over harmonics of
         A_i w_i^6 dt^6 / 46080, w_i = 2 pi n_i v (max |tau^3 (tau - dt)^3| / 6! = dt^6/46080)."""
-        amp = self.amplitudes if gd_n0 is None else \
+        return float(np.sum(self._amplitudes(gd_n0) * (TWO_PI * self.frequencies * speed * dt) ** 6)
+                     / 46080.0)
+
+    def _amplitudes(self, gd_n0=None) -> np.ndarray:
+        """A_i [m] at the level `gd_n0` [m^3] (None: this realisation's); A_i ~ sqrt(G_d(n0))."""
+        return self.amplitudes if gd_n0 is None else \
             self.amplitudes * math.sqrt(float(gd_n0) / self.gd_n0)
-        return float(np.sum(amp * (TWO_PI * self.frequencies * speed * dt) ** 6) / 46080.0)
 
     def evaluate(self, s, chunk=4096):
         """Height [m] on a numpy array of `s` [m], vectorised in numpy (chunked)."""
@@ -429,6 +432,13 @@ class SampledRoad(RoadProfile):
         """The input symbols: t_ref, then each contact's six coefficients."""
         return [self.t_ref] + [c for _, _, cs in self.contacts for c in cs]
 
+    def sample_parameters(self) -> list:
+        """SX in the fragment's parameters of what `samples` needs: the contacts' starts
+        s0 [m] and speeds v [m/s], the phases [rad] and the level gd_n0 [m^3]."""
+        return [ca.vertcat(*[c[0] for c in self.contacts]),
+                ca.vertcat(*[c[1] for c in self.contacts]),
+                ca.SX(self.exact._phases), ca.SX(self.exact._gd_n0)]
+
     def exact_inputs(self, t) -> list:
         """SX expressions of the inputs (`symbols` order) that make the polynomials exact
         at time `t` (an SX symbol or number): t_ref = t, c_m = y^(m)(t)/m! (c3..c5 = 0)."""
@@ -453,7 +463,6 @@ class SampledRoad(RoadProfile):
         if not len(h):
             raise InputError("sampled road: a run needs at least one interval")
         cols = [tg[:-1]]
-        bound = 0.0
         for s0, v in contacts:
             d = self.exact.derivatives(s0 + v * tg, phases, gd_n0)
             y, yd, ydd = d[:, 0], v * d[:, 1], v * v * d[:, 2]
@@ -464,10 +473,10 @@ class SampledRoad(RoadProfile):
             cols += [c0, c1, c2, (10 * D - 4 * Dd * h + Ddd * h * h / 2) / h**3,
                      (-15 * D + 7 * Dd * h - Ddd * h * h) / h**4,
                      (6 * D - 3 * Dd * h + Ddd * h * h / 2) / h**5]
-            bound = max(bound, self.exact.hermite_error_bound(float(h.max()), abs(v), gd_n0))
         U = np.column_stack(cols)
         U = np.vstack([U, U[-1:]])
         v_max = max(abs(v) for _, v in contacts)
+        bound = self.exact.hermite_error_bound(float(h.max()), v_max, gd_n0)
         acc = (TWO_PI * self.exact.n_max * v_max * float(h.max())) ** 4 / 1920.0
         if acc > self.MAX_ACCEL_RELATIVE_ERROR:
             raise InputError(f"sampled road: the grid interval {h.max():g} s is too long for "

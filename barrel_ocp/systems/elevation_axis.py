@@ -218,7 +218,7 @@ class ElevationAxis:
             quadratures=quadratures(self.system) if quadratures else None,
             integrator=integrator, rk4_step=rk4_step)
         self._x0_fn = self._initial_state_function()
-        self._road_fn, self.road_params = self._road_function()
+        self._road_fn, self.road_params, self._road_perm = self._road_function()
 
     # ---- parameters ---------------------------------------------------------------------
     def _check(self, v):
@@ -328,18 +328,16 @@ class ElevationAxis:
 
     def _road_function(self):
         """(Function p -> (contact starts s0 [m], speeds [m/s], phases [rad], gd_n0 [m^3]),
-        names of the parameters it depends on) for the sampled road; (None, [])
-        without one."""
+        names of the parameters it depends on, the system's input index of each of the
+        sampled road's inputs) for the sampled road; (None, [], []) without one."""
         s, sr = self.system, self.system.sampled_road
         if sr is None:
-            return None, []
-        ex = sr.exact
-        outs = [ca.vertcat(*[c[0] for c in sr.contacts]), ca.vertcat(*[c[1] for c in sr.contacts]),
-                ca.SX(ex._phases), ca.SX(ex._gd_n0)]
+            return None, [], []
+        outs = sr.sample_parameters()
         allo = ca.vertcat(*outs)
         names = [n for n in s.param_names if ca.depends_on(allo, s.var_by_name[n].sym)]
-        self._road_perm = [s.input_names.index(s.name_of_sym[str(x)]) for x in sr.symbols()]
-        return ca.Function("road_contacts", [s.p], outs), names
+        perm = [s.input_names.index(s.name_of_sym[str(x)]) for x in sr.symbols()]
+        return ca.Function("road_contacts", [s.p], outs), names, perm
 
     def road_inputs(self, p, tg) -> tuple[np.ndarray, float]:
         """(input samples (len(tg), nu), interpolation error bound [m]) of the sampled

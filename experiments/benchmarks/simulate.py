@@ -152,6 +152,11 @@ def ours(label, duration, repeats, **kw):
 
 
 # ------------------------------------------------------------------------------ scipy
+def input_row(U, dt, t):
+    """The input samples U (one row per grid point of dt) of the interval holding t."""
+    return U[min(max(int(t / dt), 0), len(U) - 2)]
+
+
 class Fast:
     """A CasADi Function (t, x, p, u) -> outputs called through its buffer interface with
     p and u fixed: a few microseconds per call instead of CasADi's ~0.2 ms Python call."""
@@ -175,7 +180,7 @@ class Fast:
         self.t[0] = t
         self.x[:] = x
         if self.U is not None:
-            self.u[:] = self.U[min(max(int(t / self.dt), 0), len(self.U) - 2)]
+            self.u[:] = input_row(self.U, self.dt, t)
         self.trigger()
         self.calls += 1
         return self.out
@@ -219,7 +224,7 @@ class ScipyHybrid:
     def u_at(self, t):
         if self.U is None:
             return np.zeros(0)
-        return self.U[min(max(int(t / self.ax.dt), 0), len(self.U) - 2)]
+        return input_row(self.U, self.ax.dt, t)
 
     def gtol(self, fn, t, x):
         gx = np.array(fn.gjac(t, x, self.p, self.u_at(t))[1])
