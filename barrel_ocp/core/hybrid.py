@@ -47,6 +47,12 @@ from .assembly import System
 from .fragment import time as tsym
 
 
+#: The cubic Hermite basis (h00, h10, h01, h11) at 33 points of an interval (`_candidates`).
+_S = np.linspace(0.0, 1.0, 33)
+_HERMITE = np.stack([2 * _S**3 - 3 * _S**2 + 1, _S**3 - 2 * _S**2 + _S,
+                     -2 * _S**3 + 3 * _S**2, _S**3 - _S**2], axis=1)
+
+
 class RK4Refused(NumericalError):
     """An RK4 run that cannot meet its tolerances: the local-error estimate above them,
     a step above the stability limit at a mode entry, or a non-finite state."""
@@ -147,19 +153,21 @@ class _ModeFns:
         g = mm.exprs["g"]
         self.ng = g.shape[0]
         gdot = ca.jtimes(g, xa, f) + ca.jacobian(g, t) if self.ng else ca.SX(0, 1)
-        self.g = ca.Function("g", args, [D(g), D(gdot)], argn, ["g", "gdot"])
+        # n: what a state error of one nominal value per state does to each guard (the
+        # guards' noise levels, `_Run.guards`).
+        noise = ca.mtimes(ca.fabs(D(ca.jacobian(g, xa))), ca.DM(hi.nominal))
+        self.g = ca.Function("g", args, [D(g), D(gdot), D(noise)], argn, ["g", "gdot", "n"])
         self.gjac = ca.Function("gjac", args, [D(g), D(ca.jacobian(g, xa)), D(ca.jacobian(g, t)),
                                                D(ca.jacobian(g, p))], argn, ["g", "gx", "gt", "gp"])
-        # What a state error of one nominal value per state does to each guard (the
-        # guards' noise levels, `_Run.gtol`).
-        self.noise = ca.Function("noise", args, [ca.mtimes(ca.fabs(D(ca.jacobian(g, xa))),
-                                                           ca.DM(hi.nominal))], argn, ["n"])
-        self.resets = []
+        # Resets: with their Jacobians (the sensitivities' saltation), and the state
+        # alone (plain runs: the Jacobian in p is nx x np dense).
+        self.resets, self.jumps = [], []
         for r in mm.resets:
             xp = ca.vertcat(r(t, x, p, u), hi.qsym)
             self.resets.append(ca.Function("R", args, [D(xp), D(ca.jacobian(xp, xa)),
                                                        D(ca.jacobian(xp, p))],
                                            argn, ["xp", "Rx", "Rp"]))
+            self.jumps.append(ca.Function("R", args, [D(xp)], argn, ["xp"]))
         # Scaled ODEs for CVODES: x = nominal * xs.
         n = ca.DM(hi.nominal)
         xs, tau = ca.SX.sym("xs", nx + nq), ca.SX.sym("tau")
@@ -267,39 +275,103 @@ class _RK4Fns(_ModeFns):
         # (gjac serves only the sensitivities' saltation: CVODES runs; not compiled)
         funcs = [fixed_step.rk4_part(ode, xs, s.p, s.u, 1, "bo_step"),
                  ca.Function("bo_jac", [t, xa, s.p, s.u], [jac], ["t", "x", "p", "u"], ["J"]),
-                 named(self.f, "bo_f"), named(self.g, "bo_g"), named(self.noise, "bo_noise")]
-        funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.resets)]
+                 named(self.f, "bo_f"), named(self.g, "bo_g")]
+        funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.jumps)]
         if hi.compiled:
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
             # (one step compiled, composed nsub times: one library serves every nsub)
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split()])
-            lib = fixed_step.compile_functions(funcs[:5], tag, hi.build_stats)
-            if lib is not None and funcs[5:]:      # the resets, once per event: -O0
-                cold = fixed_step.compile_functions(funcs[5:], tag + "_resets", hi.build_stats,
+            lib = fixed_step.compile_functions(funcs[:4], tag, hi.build_stats)
+            if lib is not None and funcs[4:]:      # the resets, once per event: -O0
+                cold = fixed_step.compile_functions(funcs[4:], tag + "_resets", hi.build_stats,
                                                     fixed_step.COLD_CFLAGS)
                 lib = lib + cold if cold is not None else None
         else:
             lib = None
-        (step, self.jac, self.f, self.g, self.noise), self.resets = (lib or funcs)[:5], \
-            (lib or funcs)[5:]
-        if lib:     # the compiled step, composed
-            self._rk_part = fixed_step.repeat_steps(step, nsub, self.npar)
-            self.fine = fixed_step.repeat_steps(step, 2 * nsub, self.npar, "rk4_fine")
-        else:       # interpreted: the steps written out run 1.5x faster than composed
-            self._rk_part = fixed_step.rk4_part(ode, xs, s.p, s.u, nsub, "bo_part")
-            self.fine = fixed_step.rk4_part(ode, xs, s.p, s.u, 2 * nsub, "bo_fine")
-        self._fines = {}
+        (step, self.jac, self.f, self.g), self.jumps = (lib or funcs)[:4], (lib or funcs)[4:]
+        # the compiled step composed n times; interpreted: the steps written out (1.5x
+        # faster than composed)
+        self._n_steps = (lambda n, name: fixed_step.repeat_steps(step, n, self.npar, name)) \
+            if lib else (lambda n, name: fixed_step.rk4_part(ode, xs, s.p, s.u, n, name))
+        self._parts, self._fines, self._pieces = {}, {}, {}
+
+    def steps(self, n):
+        """The part with n RK4 steps per stretch (x0, p = [p; t0; h], u) -> xf."""
+        if n not in self._parts:
+            t0 = _time.perf_counter()
+            self._parts[n] = self._n_steps(n, f"rk4_part{n}")
+            self.hi.build_s += _time.perf_counter() - t0
+        return self._parts[n]
 
     @property
     def part(self):
-        return self._rk_part
+        return self.steps(self.nsub)
+
+    def piece(self, check):
+        """The part fused with the guards at its end, in one call: (x0, p = [p; t0; h], u)
+        -> xf (scaled), g, gdot, n at (t0 + h, xf); with `check` also xfine (the half
+        steps' result) and err, xf's local error estimate (`_Run._rk4_error`)."""
+        if check not in self._pieces:
+            t_build = _time.perf_counter()
+            hi, part = self.hi, self.part
+            x0, pp = ca.MX.sym("x0", part.size1_in(0)), ca.MX.sym("p", self.npar + 2)
+            u = ca.MX.sym("u", part.size1_in(2))
+            xf = part(x0, pp, u)
+            out, names = [xf], ["xf"]
+            if check:
+                xh = self.fine(x0, pp, u)
+                d = (xf - xh) * (16 / 15) / (hi.rk4_rtol * ca.fabs(xh) + hi.rk4_atol)
+                out, names = [xf, xh, ca.sqrt(ca.dot(d, d) / d.numel())], ["xf", "xfine", "err"]
+            out += self.g(pp[self.npar] + pp[self.npar + 1], xf * ca.DM(hi.nominal),
+                          pp[: self.npar], u)
+            self._pieces[check] = ca.Function("piece", [x0, pp, u], out, ["x0", "p", "u"],
+                                              names + ["g", "gdot", "n"])
+            self.hi.build_s += _time.perf_counter() - t_build
+        return self._pieces[check]
+
+    @property
+    def fine(self):
+        """The part with the half steps (the error estimate's comparison)."""
+        return self.steps(2 * self.nsub)
 
     def chunk(self, M, dt):
         key = (M, dt)
         if key not in self._chunks:
             t0 = _time.perf_counter()
-            self._chunks[key] = fixed_step.rk4_chunk(self._rk_part, M, dt, self.npar)
+            self._chunks[key] = fixed_step.rk4_chunk(self.part, M, dt, self.npar)
             self.hi.build_s += _time.perf_counter() - t0
+        return self._chunks[key]
+
+    def chunk_scan(self, M, dt):
+        """The chunk fused with what the event loop asks of it, in one call: (x0, p =
+        [p; t0], u (nu, M + 1)) -> xf (nx, M) scaled; g, gdot, n (ng, M + 1) at the grid
+        points (point i with input column i); err (1, #samples): the local error
+        estimates of intervals 0, err_stride, 2 err_stride, ... (`_Run._estimate`);
+        low (1, M): how many states are at or below their lower limit at each point."""
+        key = ("scan", M, dt)
+        if key not in self._chunks:
+            t_build = _time.perf_counter()
+            hi, npar = self.hi, self.npar
+            x0, pp = ca.MX.sym("x0", hi.nx + hi.nq), ca.MX.sym("p", npar + 1)
+            U = ca.MX.sym("u", self.part.size1_in(2), M + 1)
+            xf = self.chunk(M, dt)(x0, pp, U[:, :M])
+            XX = ca.horzcat(x0, xf)
+            T = pp[npar] + ca.DM(dt * np.arange(M + 1)).T
+            out = list(self.gmap(M + 1)(T, XX * ca.repmat(ca.DM(hi.nominal), 1, M + 1),
+                                        pp[:npar], U))
+            i = list(range(0, M, hi.err_stride))
+            xh = self.fine_map(len(i))(XX[:, i], ca.vertcat(pp[:npar], dt), T[:, i], U[:, i])
+            d = (XX[:, [j + 1 for j in i]] - xh) * (16 / 15) / (
+                hi.rk4_rtol * ca.fabs(xh) + hi.rk4_atol)
+            err = ca.sqrt(ca.sum1(d * d) / d.size1())
+            lo = np.nonzero(np.isfinite(hi.lower))[0].tolist()    # states with a limit
+            low = ca.sum1(ca.le(xf[lo, :] * ca.repmat(ca.DM(hi.nominal[lo]), 1, M),
+                                ca.repmat(ca.DM(hi.lower[lo]), 1, M))) if lo else \
+                ca.DM.zeros(1, M)
+            self._chunks[key] = ca.Function("chunk_scan", [x0, pp, U], [xf, *out, err, low],
+                                            ["x0", "p", "u"],
+                                            ["xf", "g", "gdot", "n", "err", "low"])
+            self.hi.build_s += _time.perf_counter() - t_build
         return self._chunks[key]
 
     def fine_map(self, m):
@@ -307,13 +379,14 @@ class _RK4Fns(_ModeFns):
         part from m points over h each."""
         if m not in self._fines:
             t_build = _time.perf_counter()
-            x0 = ca.MX.sym("x0", self.fine.size1_in(0), m)
+            fine = self.fine
+            x0 = ca.MX.sym("x0", fine.size1_in(0), m)
             pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
-            u = ca.MX.sym("u", self.fine.size1_in(2), m)
+            u = ca.MX.sym("u", fine.size1_in(2), m)
             P = ca.vertcat(ca.repmat(pp[: self.npar], 1, m), t0, ca.repmat(pp[self.npar], 1, m))
             self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u],
-                                         [self.fine.map(m)(x0, P, u)],
-                                         ["x0", "p", "t0", "u"], ["xf"])
+                                           [fine.map(m)(x0, P, u)],
+                                           ["x0", "p", "t0", "u"], ["xf"])
             self.hi.build_s += _time.perf_counter() - t_build
         return self._fines[m]
 
@@ -352,8 +425,9 @@ class _Buffered:
             a = array.array("d", bytes(8 * sp.nnz()))
             self._mem.append(a)
             self.buf.set_res(i, a)
-            self.res[F.name_out(i)] = (np.frombuffer(a) if len(a) else np.zeros(0),
-                                       sp.size1(), sp.size2())
+            v = np.frombuffer(a) if len(a) else np.zeros(0)
+            # (a view of the buffer in the output's shape: CasADi stores column-major)
+            self.res[F.name_out(i)] = v.reshape(sp.size2(), sp.size1()).T
 
     @staticmethod
     def applies(F: ca.Function) -> bool:
@@ -361,14 +435,18 @@ class _Buffered:
             all(F.sparsity_out(i).is_dense() for i in range(F.n_out()))
 
     def __call__(self, **kw):
-        bad = set(kw) - self.names_in
-        if bad:
-            raise TypeError(f"{self.name}: no input(s) {sorted(bad)}")
+        if not self.names_in.issuperset(kw):
+            raise TypeError(f"{self.name}: no input(s) {sorted(set(kw) - self.names_in)}")
         for name, view in self.args.items():
             v = kw.get(name)
-            view[:] = 0.0 if v is None else np.asarray(v, float).ravel(order="F")
+            if v is None:
+                view[:] = 0.0
+            elif isinstance(v, np.ndarray) and v.ndim < 2:
+                view[:] = v
+            else:
+                view[:] = np.asarray(v, float).ravel(order="F")
         self.ev()
-        return {name: v.reshape(c, r).T.copy() for name, (v, r, c) in self.res.items()}
+        return {name: v.copy() for name, v in self.res.items()}
 
 
 class HybridIntegrator:
@@ -701,9 +779,10 @@ class _Run:
             self.stats.update({"rk4_step_s": hi.dt / nsub, "rk4_entry_checks": 0,
                                "rk4_step_changes": 0, "rk4_step_min_s": hi.dt / nsub,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
-                               "rk4_half_step_intervals": 0, "rk4_cvodes_chunks": 0,
+                               "rk4_half_step_intervals": 0,
                                "rk4_cvodes_intervals": 0})
         self.progress = None
+        self._memo = []         # [(fn, t, x, u, guards)]: recent guard values (`guards`)
 
     def fns(self, mode) -> _ModeFns:
         return self.hi.fns(mode, self.nsub)
@@ -734,28 +813,33 @@ class _Run:
         pp = np.concatenate([self.p, [ta, tb - ta]])
         xs = xa / self.n
         if Sa is None:
-            r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
             if self.nsub is None:
+                r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
                 return r["xf"].ravel() * self.n
-            if not np.all(np.isfinite(r["xf"])):
+            r = self.hi.call(fn.piece(check), x0=xs, p=pp, u=ua)
+            coarse = r["xf"].ravel()
+            if not np.all(np.isfinite(coarse)):
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
                                  f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
-            if not check:
-                return r["xf"].ravel() * self.n
-            return self._checked_part(fn, ta, tb, xs, pp, ua, r["xf"].ravel()) * self.n
+            xs_b = self._checked_part(ta, tb, xs, pp, ua, coarse, r["xfine"].ravel(),
+                                      float(r["err"][0, 0])) if check else coarse
+            xb = xs_b * self.n
+            if xs_b is coarse and fn.ng:    # the guards at the end come with it (`guards`)
+                gd = r["gdot"].ravel()
+                self._remember(fn, tb, xb, ua, (r["g"].ravel(), gd,
+                                                self.gtol(r["n"].ravel(), gd)))
+            return xb
         F = fn.sens("part", self.ns)
         r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
                        p=np.concatenate([pp, self._aug_seeds()]), u=ua)
         xb, Sb = self._aug_split(r["xf"], 1)
         return xb[0], Sb[0]
 
-    def _checked_part(self, fn, ta, tb, xs, pp, ua, coarse):
-        """An RK4 piece between events (scaled states: from xs, the result `coarse`) with
-        the chunks' error test (`_estimate`): integrated again with the half steps, kept
-        within the tolerances, replaced by the half steps' result where that is within
-        them, else by CVODES (or refused, with fallback off)."""
-        fine = self.hi.call(fn.fine, x0=xs, p=pp, u=ua)["xf"].ravel()
-        err = float(self._rk4_error(coarse, fine))
+    def _checked_part(self, ta, tb, xs, pp, ua, coarse, fine, err):
+        """An RK4 piece between events (scaled states: from xs, the result `coarse`, the
+        half steps' `fine`, the error estimate `err` of coarse) with the chunks' error
+        test (`_estimate`): `coarse` within the tolerances, else the half steps' result
+        where that is within them, else CVODES's (or refused, with fallback off)."""
         x_out = np.minimum(coarse, fine) * self.n       # (nominal scales are positive)
         if np.any(x_out <= self.hi.lower):   # outside a state's domain: CVODES, or refused
             self._refuse_out_of_domain(int(np.searchsorted(self.tg, ta, side="right")) - 1,
@@ -795,20 +879,31 @@ class _Run:
         return X, S * (self.n[:, None] / self.cs)[None]
 
     def guards(self, fn, t, x, ua):
+        """The mode's guards at (t, x), their time derivatives and noise levels (`gtol`).
+        The last three evaluations (and what RK4 pieces and chunks brought, `part`, `go`)
+        are kept for a call at the same (t, x object, u)."""
         if fn.ng == 0:
-            return np.zeros(0), np.zeros(0)
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        for m in self._memo:
+            if m[0] is fn and m[2] is x and m[1] == t and \
+                    (m[3] is ua or np.array_equal(m[3], ua)):
+                return m[4]
         r = self.hi.call(fn.g, **self._args(t, x, ua))
-        return r["g"].ravel(), r["gdot"].ravel()
+        gd = r["gdot"].ravel()
+        out = r["g"].ravel(), gd, self.gtol(r["n"].ravel(), gd)
+        self._remember(fn, t, x, ua, out)
+        return out
+
+    def _remember(self, fn, t, x, ua, guards):
+        self._memo = [(fn, t, x, ua, guards)] + self._memo[:2]
 
     # ---- events --------------------------------------------------------------------------
-    def gtol(self, fn, t, x, ua, gd):
+    def gtol(self, noise, gd):
         """Per-guard noise level within which a guard counts as zero: what a state error
-        of atol (times each state's nominal value) does to it, plus how far it moves in
-        4 event_tol (an event is placed up to 2 event_tol past its root, and a reset that
-        does not clamp the state leaves the guard that far on the wrong side)."""
-        if fn.ng == 0:
-            return np.zeros(0)
-        noise = self.hi.call(fn.noise, **self._args(t, x, ua))["n"].ravel()
+        of atol (times each state's nominal value; `noise`: the guards' output n) does to
+        it, plus how far it moves in 4 event_tol (an event is placed up to 2 event_tol
+        past its root, and a reset that does not clamp the state leaves the guard that
+        far on the wrong side)."""
         return self.hi.solver_opts["abstol"] * noise + 4 * self.hi.event_tol * np.abs(gd)
 
     def _fires_at_entry(self, g, gd, tol):
@@ -835,8 +930,8 @@ class _Run:
         while True:
             fn = self.fns(self.mode)
             if j is None:
-                g, gd = self.guards(fn, t, x, ua)
-                j, kind = self._fires_at_entry(g, gd, self.gtol(fn, t, x, ua, gd))
+                g, gd, tol = self.guards(fn, t, x, ua)
+                j, kind = self._fires_at_entry(g, gd, tol)
                 if j < 0:
                     return x, W
             hi_idx, guard = fn.mm.guard_list[j]
@@ -857,7 +952,7 @@ class _Run:
                 raise ChatteringError(
                     f"chattering: more than {self.hi.max_chain} mode changes at the same instant "
                     f"t = {t:.9f} s; the mode logic has no consistent mode here")
-            r = self.hi.call(fn.resets[j], **self._args(t, x, ua))
+            r = self.hi.call(fn.jumps[j] if W is None else fn.resets[j], **self._args(t, x, ua))
             xp = r["xp"].ravel()
             if W is not None:
                 W = r["Rx"] @ W + r["Rp"] @ self.Ep
@@ -905,33 +1000,49 @@ class _Run:
                 continue
             if fa <= 0:          # a zero-length excursion: the root is at a
                 b = a
-            side, it = 0, 0
-            while b - a > self.hi.event_tol and it < 200:
-                it += 1
-                c = b - fb * (b - a) / (fb - fa)
-                if not (a < c < b):
-                    c = 0.5 * (a + b)
-                xc = self.part(fn, ta, xa, c, ua, check=False)
-                fc = self.guards(fn, c, xc, ua)[0][j]
-                if fc < 0:
-                    b, fb = c, fc
-                    if side == -1:
-                        fa *= 0.5
-                    side = -1
-                elif fc > 0:
-                    a, fa = c, fc
-                    if side == 1:
-                        fb *= 0.5
-                    side = 1
-                else:            # an iterate exactly on the root (always so for a guard
-                    b = c        # linear in t): the root is found
-                    break
-            # Step past the root by event_tol so the guard is negative beyond rounding.
-            b = min(b + self.hi.event_tol, tb)
+            b = self._root(fn, ta, xa, tb, ua, j, a, fa, b, fb)
             xb = self.part(fn, ta, xa, b, ua)
             if best is None or b < best[0]:
                 best = (b, xb, j)
         return best
+
+    def _root(self, fn, ta, xa, tb, ua, j, a, fa, b, fb):
+        """The event time of guard j, which falls from fa > 0 at a to fb < 0 at b on the
+        trajectory from (ta, xa): a time 1 to 2 event_tol past its root, where the guard
+        is negative beyond rounding. Newton steps on the guard's time derivative, aimed
+        1.5 event_tol past the root (two or three from a secant start), kept inside the
+        bracket; Illinois steps where Newton leaves it; done when the Newton estimate
+        of the root lies 1 to 2 event_tol before a negative iterate, or when the bracket
+        is event_tol wide (its end plus event_tol, at most the interval's end tb)."""
+        tol = self.hi.event_tol
+        side, it = 0, 0
+        c = b - fb * (b - a) / (fb - fa) if b > a else b
+        while b - a > tol and it < 200:
+            it += 1
+            xc = self.part(fn, ta, xa, c, ua, check=False)
+            g, gd, _ = self.guards(fn, c, xc, ua)
+            fc, dc = g[j], gd[j]
+            if fc < 0:
+                if dc < 0 and tol <= fc / dc <= 2 * tol:    # c - root, from Newton
+                    return c
+                b, fb = c, fc
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+            elif fc > 0:
+                a, fa = c, fc
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+            else:               # an iterate exactly on the root
+                b = c
+                break
+            c = c - fc / dc + 1.5 * tol if dc < 0 else np.nan
+            if not (a < c < b):
+                c = b - fb * (b - a) / (fb - fa)
+                if not (a < c < b):
+                    c = 0.5 * (a + b)
+        return min(b + tol, tb)
 
     def _probe(self, fn, ta, xa, tb, ua, j, ga, gb, tol):
         """For an interval without a plain sign change (a dip between positive ends, or
@@ -1008,22 +1119,28 @@ class _Run:
             r = None
             if on_grid and fallback_until <= k < n_uni:
                 n_av = min(M, n_uni - k)
-                useg = self.u[k: k + M]
-                if len(useg) < M:
-                    useg = np.vstack([useg, np.repeat(self.u[-1:], M - len(useg), axis=0)])
                 pp = np.concatenate([self.p, [t_cur]])
                 self.stats["chunks"] += 1
                 try:
-                    if S is None:
+                    if S is None and self.nsub is not None:
+                        # RK4: the guards on the chunk's points and the sampled error
+                        # estimates come with it (`_scan`, `_estimate`)
+                        r = self.hi.call(fn.chunk_scan(M, hi.dt), x0=x / self.n, p=pp,
+                                         u=self._inputs(k, M + 1).T)
+                        Xc = (r["xf"] * self.n[:, None]).T[:n_av]
+                        if not np.all(np.isfinite(Xc)):
+                            raise NumericalError("rk4: non-finite state in a chunk")
+                    elif S is None:
                         r = self._call(fn.chunk(M, hi.dt), "in a chunk", t_cur, x0=x / self.n,
-                                       p=pp, u=useg.T)
+                                       p=pp, u=self._inputs(k, M).T)
                         Xc = (r["xf"] * self.n[:, None]).T[:n_av]
                         if self.nsub is not None and not np.all(np.isfinite(Xc)):
                             raise NumericalError("rk4: non-finite state in a chunk")
                     else:
                         r = self._call(fn.sens("chunk", ns, M, hi.dt), "in a chunk", t_cur,
                                        x0=self._aug_x0(x / self.n, S),
-                                       p=np.concatenate([pp, self._aug_seeds()]), u=useg.T)
+                                       p=np.concatenate([pp, self._aug_seeds()]),
+                                       u=self._inputs(k, M).T)
                         Xc, Sc = self._aug_split(r["xf"], M)
                         Xc = Xc[:n_av]
                 except NumericalError:
@@ -1032,15 +1149,16 @@ class _Run:
                     fallback_until = k + M
                     self.stats["chunk_fallbacks"] = self.stats.get("chunk_fallbacks", 0) + 1
             if r is not None:
-                hit = self._scan(fn, k, x, Xc)
+                hit = self._scan(fn, k, x, Xc, r)
                 if hit is not None and hit[0] > n_av:
                     hit = None
                 n_acc = n_av if hit is None else hit[0]
-                redo = self._estimate(fn, k, x, Xc, n_acc) if self.nsub is not None else None
+                redo = self._estimate(fn, k, x, Xc, n_acc, r if "err" in r else None) \
+                    if self.nsub is not None else None
                 if redo is not None:
                     # RK4 above its tolerances here: up to the first such interval, then
-                    # that one with the half steps (if they meet the tolerances), or
-                    # CVODES through the last one above them (a fast transient); then
+                    # that one with the half steps (if they meet the tolerances), or by
+                    # CVODES; or CVODES over a stretch that left a state's domain; then
                     # RK4 again.
                     Xc = redo if isinstance(redo, np.ndarray) else \
                         self._cvodes_chunk(k, x, redo, t_cur)
@@ -1061,6 +1179,10 @@ class _Run:
                     x, t_cur = X[k].copy(), tg[k]
                     if self.progress is not None:
                         self.progress(t_cur)
+                    if redo is None and "g" in r and fn.ng:   # the guards there, for `guards`
+                        gd = r["gdot"][:, n_acc]
+                        self._remember(fn, t_cur, x, self.u[k], (
+                            r["g"][:, n_acc], gd, self.gtol(r["n"][:, n_acc], gd)))
                 if hit is None:
                     M = min(2 * M, M_max)   # no event: lengthen the chunks again
                     continue
@@ -1072,11 +1194,9 @@ class _Run:
             # event falls in the interval)
             xb, Sb = self.part(fn, t_cur, x, tb, ua, S) if S is not None \
                 else (self.part(fn, t_cur, x, tb, ua), None)
-            ga, gda = self.guards(fn, t_cur, x, ua)
-            gb, gdb = self.guards(fn, tb, xb, ua)
-            tol = self.gtol(fn, t_cur, x, ua, gda)
-            cands = list(np.nonzero(self._candidates(ga, gda, gb, gdb, tb - t_cur, tol))[0]) \
-                if len(ga) else []
+            ga, gda, tol = self.guards(fn, t_cur, x, ua)
+            gb, gdb, _ = self.guards(fn, tb, xb, ua)
+            cands = self._candidates1(ga, gda, gb, gdb, tb - t_cur, tol)
             ev = self.locate(fn, t_cur, x, tb, ua, cands, ga, gb, tol) if len(cands) else None
             if ev is None:
                 if len(cands):
@@ -1146,7 +1266,7 @@ class _Run:
             self.nsub = self.nsub0
             self.stats["rk4_step_changes"] += 1
 
-    def _estimate(self, fn, k, x, Xc, n):
+    def _estimate(self, fn, k, x, Xc, n, chunk=None):
         """Local error of every `err_stride`-th of the first n intervals of an RK4 chunk
         from grid point k (start x, results Xc): each integrated again with the half
         steps; the difference times 16/15 is the error of the result, and 1/16 of it that
@@ -1155,15 +1275,27 @@ class _Run:
         the tolerance). Where a sample is above the tolerance every interval up to the
         next sample is estimated. Returns None (all within), the results up to and with
         the first interval above the tolerance, that one from the half steps (when they
-        meet it), or how many intervals CVODES is to integrate instead (through the last
-        one above the tolerance)."""
+        meet it) or from CVODES; or, where a state left its domain, how many intervals
+        CVODES is to integrate instead. `chunk`: the chunk call's outputs, with the
+        samples' estimates and the domain check (`_RK4Fns.chunk_scan`)."""
         if not n:
             return None
-        out = np.nonzero(np.any(Xc[:n] <= self.hi.lower, axis=1))[0]
-        if len(out):         # a state outside its domain (an absolute pressure below zero)
+        low = np.any(Xc[:n] <= self.hi.lower, axis=1) if chunk is None else \
+            chunk["low"][0, :n] > 0
+        if low.any():        # a state outside its domain (an absolute pressure below zero)
+            out = np.nonzero(low)[0]
             return self._refuse_out_of_domain(k, Xc[out[0]], int(out[-1]) + 1)
+        if chunk is not None:
+            err = chunk["err"][0, : -(-n // self.hi.err_stride)]
+            self.stats["rk4_error_samples"] += len(err)
+            e = err.max()
+            if e <= 1:           # (False for a NaN)
+                self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(e))
+                return None
+            err = np.where(np.isfinite(err), err, np.inf)
         XX = np.vstack([x[None, :], Xc]) / self.n
-        err, fine = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
+        if chunk is None:
+            err, fine = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
         bad = np.nonzero(err > 1)[0]
         if len(bad):
             i = np.arange(0, min(n, int(bad[-1]) * self.hi.err_stride + self.hi.err_stride))
@@ -1184,7 +1316,15 @@ class _Run:
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
                              f"{self.tg[k + j]:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
-        return int(bad[-1]) + 1
+        # That interval alone by CVODES: the intervals after it start from its result
+        # (a near-discontinuity, as a steep tanh's switch, fails one or two intervals in
+        # a stretch that RK4 integrates well).
+        self.stats["rk4_cvodes_intervals"] += 1
+        t_j = self.tg[k + j]
+        r = self._call(self.hi.fns(self.mode).part, "between events", t_j, x0=XX[j],
+                       p=np.concatenate([self.p, [t_j, self.tg[k + j + 1] - t_j]]),
+                       u=self.u[k + j])
+        return np.vstack([Xc[:j], r["xf"].T * self.n])
 
     def _refuse_out_of_domain(self, k, x_bad, m):
         """RK4 left a state's domain (`Fragment.state`'s lower): m intervals from grid
@@ -1216,16 +1356,32 @@ class _Run:
         d = (coarse - fine) * (16 / 15) / (self.hi.rk4_rtol * np.abs(fine) + self.hi.rk4_atol)
         return np.sqrt(np.einsum("...i,...i->...", d, d) / d.shape[-1])
 
-    def _cvodes_chunk(self, k, x, m, t_cur):
-        """CVODES over the m intervals from grid point k."""
-        fn = self.hi.fns(self.mode)
+    def _inputs(self, k, m):
+        """The input samples of the m intervals from grid point k, (m, nu); past the
+        grid's end the last sample repeated."""
         useg = self.u[k: k + m]
         if len(useg) < m:
             useg = np.vstack([useg, np.repeat(self.u[-1:], m - len(useg), axis=0)])
-        self.stats["rk4_cvodes_chunks"] += 1
-        r = self._call(fn.chunk(m, self.hi.dt), "in a chunk", t_cur, x0=x / self.n,
-                       p=np.concatenate([self.p, [t_cur]]), u=useg.T)
+        return useg
+
+    def _cvodes_chunk(self, k, x, m, t_cur):
+        """CVODES over the m intervals from grid point k."""
+        r = self._call(self.hi.fns(self.mode).chunk(m, self.hi.dt), "in a chunk", t_cur,
+                       x0=x / self.n, p=np.concatenate([self.p, [t_cur]]),
+                       u=self._inputs(k, m).T)
         return (r["xf"] * self.n[:, None]).T
+
+    @staticmethod
+    def _candidates1(ga, gda, gb, gdb, h, tol):
+        """`_candidates` for one interval ((ng,) arrays), in Python floats (a few guards:
+        faster than numpy's calls); returns the candidate guards' indices."""
+        out = []
+        for j, (a, da, b, db, e) in enumerate(zip(ga.tolist(), gda.tolist(), gb.tolist(),
+                                                  gdb.tolist(), tol.tolist())):
+            if (a >= -e and b < 0) or (a > 0 and b > 0 and da < 0 and db > 0 and
+                                       (_HERMITE @ [a, h * da, b, h * db]).min() < 0):
+                out.append(j)
+        return out
 
     def _candidates(self, ga, gda, gb, gdb, h, tol):
         """Guards that may cross in an interval: a sign change from >= 0 (within the
@@ -1238,38 +1394,44 @@ class _Run:
         valley = (ga > 0) & (gb > 0) & (gda < 0) & (gdb > 0)
         if valley.any():
             va = np.nonzero(valley)
-            ss = np.linspace(0, 1, 33)[:, None]
-            h00, h10 = 2 * ss**3 - 3 * ss**2 + 1, ss**3 - 2 * ss**2 + ss
-            h01, h11 = -2 * ss**3 + 3 * ss**2, ss**3 - ss**2
-            herm = (h00 * ga[va] + h10 * h * gda[va] + h01 * gb[va] + h11 * h * gdb[va])
-            dip = np.zeros_like(valley)
-            dip[va] = herm.min(axis=0) < 0
-            change = change | dip
+            herm = _HERMITE @ np.array([ga[va], h * gda[va], gb[va], h * gdb[va]])
+            change = change.copy()
+            change[va] |= herm.min(axis=0) < 0
         return change
 
-    def _scan(self, fn, k, x, Xc):
+    def _scan(self, fn, k, x, Xc, chunk=None):
         """First interval of the chunk holding a candidate crossing, or the first grid
         point where a step of the input pushes a guard past zero: the number of points
-        to accept before handling it and which it is ('cross' | 'step'), or None."""
+        to accept before handling it and which it is ('cross' | 'step'), or None.
+        `chunk`: the chunk call's outputs (with the guards, if it brought them)."""
         if fn.ng == 0:
             return None
         n = len(Xc)
         T = self.tg[k: k + n + 1]
-        XX = np.vstack([x[None, :], Xc])
         U = self.u[k: k + n + 1]
-        G = lambda uu: (lambda r: (r["g"], r["gdot"]))(
-            self.hi.call(fn.gmap(n + 1), t=T[None, :], x=XX.T, p=self.p, u=uu))
-        g, gd = G(U.T)
-        if self.step_u.any():    # guards at interval ends with the interval's own input
-            ge, gde = G(np.vstack([U[:1], U[:-1]]).T)
+        G = lambda uu: self.hi.call(fn.gmap(n + 1), t=T[None, :],
+                                    x=np.vstack([x[None, :], Xc]).T, p=self.p, u=uu)
+        if chunk is None or "g" not in chunk:
+            chunk = G(U.T)
+        g, gd = chunk["g"][:, : n + 1], chunk["gdot"][:, : n + 1]
+        tol = self.gtol(chunk["n"][:, 0], gd[:, 0])
+        stepped = self.step_u.any()
+        if stepped:              # guards at interval ends with the interval's own input
+            re = G(np.vstack([U[:1], U[:-1]]).T)
+            ge, gde = re["g"], re["gdot"]
         else:
             ge, gde = g, gd
-        tol = self.gtol(fn, T[0], x, U[0], gd[:, 0])
         cross = self._candidates(g[:, :-1], gd[:, :-1], ge[:, 1:], gde[:, 1:], self.hi.dt,
                                  tol).any(axis=0)
-        step = ((ge[:, 1:] >= -tol[:, None]) & (g[:, 1:] < -tol[:, None])).any(axis=0)
-        hit = np.nonzero(cross | step)[0]
+        if stepped:
+            step = ((ge[:, 1:] >= -tol[:, None]) & (g[:, 1:] < -tol[:, None])).any(axis=0)
+            cross_or_step = cross | step
+        else:
+            cross_or_step = cross
+        hit = np.nonzero(cross_or_step)[0]
         if not len(hit):
             return None
         i = int(hit[0])
-        return (i, "cross") if cross[i] else (i + 1, "step")
+        if cross[i]:
+            return i, "cross"
+        return i + 1, "step"

@@ -210,9 +210,11 @@ class ScipyHybrid:
             p, u = ca.SX.sym("p", len(self.p)), ca.SX.sym("u", nu)
             J = ca.Function("J", [t, x, p, u],
                             [ca.densify(ca.jacobian(fn.f(t, x, p, u), x))])
+            # the guards and their rates (not the noise levels the event loop's g adds)
+            G = ca.Function("G", [t, x, p, u], fn.g(t, x, p, u)[:2])
             kw = dict(nu=nu, U=self.U, dt=self.ax.dt)
             self._fast[mode] = (fn, Fast(fn.f, self.p, **kw), Fast(J, self.p, **kw),
-                                Fast(fn.g, self.p, **kw) if fn.ng else None)
+                                Fast(G, self.p, **kw) if fn.ng else None)
         return self._fast[mode]
 
     def set_inputs(self, duration):
