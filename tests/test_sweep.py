@@ -128,10 +128,12 @@ def test_road_seeds_run_on_one_model_give_each_seed_own_run(tmp_path):
     assert a != b
 
 
-def test_interrupted_sweep_resumes_with_the_rest_and_ends_as_a_clean_run(serial, tmp_path):
+def test_interrupted_sweep_resumes_with_the_rest_and_ends_as_a_clean_run(serial, tmp_path,
+                                                                        monkeypatch):
     """Stopped (Ctrl-C) after 2 cases, the results file keeps those 2; a torn line left by a
     kill mid-write is dropped; the rerun runs only the other cases and the final set
-    equals the clean run; a third run runs nothing."""
+    equals the clean run; a third run runs nothing; another spec, or the same spec with
+    other code, is refused."""
     spec, clean = serial
     out = tmp_path / "out"
 
@@ -151,6 +153,12 @@ def test_interrupted_sweep_resumes_with_the_rest_and_ends_as_a_clean_run(serial,
     other = _write(tmp_path, SMALL_SPEC.replace("seed = 11", "seed = 12"), "other.toml")
     with pytest.raises(Exception, match="another spec"):
         sweep(other, out, workers=1, progress=False)
+    # the same spec after a change of the package's code: its results are not resumed
+    before = load_spec(spec).hash
+    monkeypatch.setattr(sweep_job, "code_hash", lambda: "other code")
+    assert load_spec(spec).hash != before
+    with pytest.raises(Exception, match="another spec or barrel-ocp code"):
+        sweep(spec, out, workers=1, progress=False)
 
 
 def test_a_killed_worker_loses_no_case(serial, tmp_path):

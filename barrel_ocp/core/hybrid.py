@@ -9,9 +9,10 @@ How a run goes, on a uniform output grid of spacing `dt`:
 2. Every guard of the mode is evaluated on the chunk's points, with its time derivative;
    an interval holds a crossing when a guard changes sign from >= 0 to < 0, or when the
    cubic Hermite interpolant of the guard dips below zero between two positive values.
-3. The first such crossing is located by an Illinois (regula falsi) iteration on short
-   CVODES integrations from the interval's start, to `event_tol` (default 1e-10 s); the
-   event time is the end of the final bracket on which the guard is already negative.
+3. The first such crossing is located by Newton steps on the guard's time derivative
+   (Illinois steps where Newton leaves the bracket) on short integrations from the
+   interval's start, to `event_tol` (default 1e-10 s); the event lies 1 to 2 event_tol
+   past the root, where the guard is already negative.
 4. The guard's reset is applied and the new mode entered; the new mode's guards are
    checked at once (a guard already past its threshold, or at zero and falling, fires
    immediately: chained events at the same instant). More than `max_chain` changes at one
@@ -384,9 +385,8 @@ class _RK4Fns(_ModeFns):
             pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
             u = ca.MX.sym("u", fine.size1_in(2), m)
             P = ca.vertcat(ca.repmat(pp[: self.npar], 1, m), t0, ca.repmat(pp[self.npar], 1, m))
-            self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u],
-                                           [fine.map(m)(x0, P, u)],
-                                           ["x0", "p", "t0", "u"], ["xf"])
+            self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u], [fine.map(m)(x0, P, u)],
+                                         ["x0", "p", "t0", "u"], ["xf"])
             self.hi.build_s += _time.perf_counter() - t_build
         return self._fines[m]
 
@@ -469,9 +469,10 @@ class HybridIntegrator:
         limit at the start); each output interval takes ceil(dt / rk4_step) equal steps.
     rk4_rtol, rk4_atol : the RK4 path's tolerances on its local error per output
         interval (estimated on every 10th interval of a chunk by a comparison with twice
-        the steps; CVODES's weighted RMS norm on the nominal-scaled states). Stretches
-        above them (fast transients: the start, right after some events) are integrated
-        by CVODES, the rest by RK4. (CVODES's rtol/atol bound its error per internal step,
+        the steps; CVODES's weighted RMS norm on the nominal-scaled states). An interval
+        above them (a fast transient: the start, a steep switch) takes the half steps'
+        result where that meets them, else CVODES integrates that interval; RK4 goes on
+        after it. (CVODES's rtol/atol bound its error per internal step,
         a few per output interval; at rtol 1e-6 the RK4 path at its tolerances had the
         smaller global error on the elevation axis.)
     compiled : compile the RK4 path's functions with the C compiler (if there is one).

@@ -23,7 +23,8 @@ spread varies the plant: the controller stays as designed for the nominal model 
 scale k_s and derived feed-forward are those of the model file's values).
 
 Each finished case is one line of `results.jsonl` (written and fsynced as it finishes); a
-rerun of the same spec skips the cases already there.
+rerun of the same spec by the same code skips the cases already there (the spec's hash
+covers the spec, the files it names and the package's sources).
 
     import barrel_ocp as b
     r = b.sweep("spec.toml", out="out/sweep", workers=2)
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import difflib
+import functools
 import hashlib
 import itertools
 import json
@@ -266,6 +268,7 @@ def load_spec(path) -> Spec:
     files += [r.split(":", 1)[1] for r in axes["road"] if r.lower().startswith("csv:")]
     h = hashlib.sha256(json.dumps({"sweep": [duration, seed, settle, dff, dither], "axes": axes,
                                    "spread": spread}, sort_keys=True).encode())
+    h.update(code_hash().encode())      # results of other code are not resumed
     for f in files:
         try:
             h.update(Path(f).read_bytes())
@@ -273,6 +276,17 @@ def load_spec(path) -> Spec:
             pass
     return Spec(str(p), duration, seed, settle, model, dff, dither, axes, spread,
                 h.hexdigest()[:16], files)
+
+
+@functools.lru_cache(maxsize=1)
+def code_hash() -> str:
+    """A hash of the package's Python sources (this installation's code): a sweep's
+    results are resumed only by the code that computed them."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
 
 
 # ---- one case, in a worker ------------------------------------------------------------------
@@ -529,8 +543,8 @@ def read_results(path, spec_hash) -> dict:
         except (ValueError, KeyError, TypeError):
             raise InputError(f"{path}:{n}: not a sweep result line; remove it or use another --out") from None
         if h != spec_hash:
-            raise InputError(f"{path} holds results of another spec (hash {h}, this spec {spec_hash}); "
-                             "use another --out or remove the file")
+            raise InputError(f"{path} holds results of another spec or barrel-ocp code (hash {h}, "
+                             f"this one {spec_hash}); use another --out or remove the file")
         if r.get("error", {}).get("kind") == "WorkerDied":
             out.pop(i, None)
             continue
