@@ -76,6 +76,22 @@ def test_stop_impact_at_the_closed_form_time(dt):
     assert abs(hits[0].t - t_star) < 1e-9, (hits[0].t, t_star)
 
 
+@pytest.mark.parametrize("integrator", ["cvodes", "rk4"])
+def test_an_event_lies_one_to_two_event_tol_past_its_root(integrator):
+    """Constant torque past friction: theta is quadratic in t (RK4 integrates it to
+    rounding) and the stop's guard falls through zero at the closed-form t*. The event is
+    placed in [t* + event_tol, t* + 2 event_tol], where the guard is already negative,
+    whichever way location ends (Newton's estimate or the bracket's width)."""
+    tol = 1e-9
+    hi = HybridIntegrator(stop_bed(), 1e-3, rtol=1e-12, atol=1e-14, event_tol=tol,
+                          integrator=integrator)
+    r = hi.run(1.5, params=STOP)
+    hit = [e for e in r.events if e.guard == "joint.hit_upper"]
+    assert len(hit) == 1
+    d = hit[0].t - impact_time(STOP)
+    assert tol * (1 - 1e-3) <= d <= 2 * tol * (1 + 1e-3), d
+
+
 def test_event_time_finite_differences_at_h_1e_7():
     """Event times are smooth in the parameters: central differences at h = 1e-7 agree
     with the closed-form derivative and with the event's own time sensitivity."""
