@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from barrel_ocp.core import Fragment, HybridIntegrator, assemble, fixed_step, time
-from barrel_ocp.core.hybrid import RK4Refused
+from barrel_ocp.core.hybrid import RK4Refused, _Run
 from barrel_ocp.errors import InputError
 
 HAVE_CC = fixed_step.find_compiler() is not None
@@ -226,3 +226,24 @@ def test_rk4_result_below_a_states_physical_limit_goes_to_cvodes():
     assert np.abs(r.state("tank.y") - ref.state("tank.y")).max() < 1e-5
     with pytest.raises(RK4Refused, match="tank.y below its physical limit"):
         HybridIntegrator(system(Drain(0.0)), 1e-3, integrator="rk4", fallback=False).run(0.15)
+
+
+def test_one_interval_candidate_test_is_the_scans_rule():
+    """The event loop's per-interval candidate test (Python floats) and the chunk scan's
+    (numpy) are one rule: a sign change from >= -tol to < 0, or a Hermite dip between
+    positive ends. Random guards: sign changes, dips and neither, each many times."""
+    rng = np.random.default_rng(7)
+    run = _Run.__new__(_Run)
+    kinds = {"change": 0, "dip": 0, "none": 0}
+    for _ in range(2000):
+        ga, gb = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
+        gda, gdb = rng.normal(size=4), rng.normal(size=4)
+        tol = np.abs(rng.normal(size=4)) * 1e-4
+        want = np.nonzero(run._candidates(ga, gda, gb, gdb, 1e-3, tol))[0].tolist()
+        assert _Run._candidates1(ga, gda, gb, gdb, 1e-3, tol) == want
+        for j in range(4):
+            if j in want:
+                kinds["change" if gb[j] < 0 else "dip"] += 1
+            else:
+                kinds["none"] += 1
+    assert min(kinds.values()) > 30, kinds            # every branch taken

@@ -321,8 +321,7 @@ class _RK4Fns(_ModeFns):
             out, names = [xf], ["xf"]
             if check:
                 xh = self.fine(x0, pp, u)
-                d = (xf - xh) * (16 / 15) / (hi.rk4_rtol * ca.fabs(xh) + hi.rk4_atol)
-                out, names = [xf, xh, ca.sqrt(ca.dot(d, d) / d.numel())], ["xf", "xfine", "err"]
+                out, names = [xf, xh, self._error(xf, xh)], ["xf", "xfine", "err"]
             out += self.g(pp[self.npar] + pp[self.npar + 1], xf * ca.DM(hi.nominal),
                           pp[: self.npar], u)
             self._pieces[check] = ca.Function("piece", [x0, pp, u], out, ["x0", "p", "u"],
@@ -334,6 +333,12 @@ class _RK4Fns(_ModeFns):
     def fine(self):
         """The part with the half steps (the error estimate's comparison)."""
         return self.steps(2 * self.nsub)
+
+    def _error(self, coarse, fine):
+        """`_Run._rk4_error` in CasADi symbols, per column: (1, m)."""
+        hi = self.hi
+        d = (coarse - fine) * (16 / 15) / (hi.rk4_rtol * ca.fabs(fine) + hi.rk4_atol)
+        return ca.sqrt(ca.sum1(d * d) / d.size1())
 
     def chunk(self, M, dt):
         key = (M, dt)
@@ -362,9 +367,7 @@ class _RK4Fns(_ModeFns):
                                         pp[:npar], U))
             i = list(range(0, M, hi.err_stride))
             xh = self.fine_map(len(i))(XX[:, i], ca.vertcat(pp[:npar], dt), T[:, i], U[:, i])
-            d = (XX[:, [j + 1 for j in i]] - xh) * (16 / 15) / (
-                hi.rk4_rtol * ca.fabs(xh) + hi.rk4_atol)
-            err = ca.sqrt(ca.sum1(d * d) / d.size1())
+            err = self._error(XX[:, [j + 1 for j in i]], xh)
             lo = np.nonzero(np.isfinite(hi.lower))[0].tolist()    # states with a limit
             low = ca.sum1(ca.le(xf[lo, :] * ca.repmat(ca.DM(hi.nominal[lo]), 1, M),
                                 ca.repmat(ca.DM(hi.lower[lo]), 1, M))) if lo else \
@@ -598,7 +601,7 @@ class HybridIntegrator:
                with sensitivities uses CVODES unless 'rk4' is asked for, which it refuses).
         """
         s = self.system
-        tg = self._grid(duration, t0)
+        tg = self.grid(duration, t0)
         nsteps = len(tg) - 1
         p = params if isinstance(params, np.ndarray) else s.param_vector(params)
         x = x0 if isinstance(x0, np.ndarray) else s.state_vector(x0)
@@ -659,12 +662,9 @@ class HybridIntegrator:
             return res
 
     def grid(self, duration, t0=0.0) -> np.ndarray:
-        """The output grid of a run of `duration` [s] from `t0` (`_grid`)."""
-        return self._grid(duration, t0)
-
-    def _grid(self, duration, t0) -> np.ndarray:
-        """t0 + k dt up to t0 + duration; a last, shorter interval if duration is not a
-        multiple of dt (within 1e-9 of one it is rounded to it)."""
+        """The output grid of a run of `duration` [s] from `t0`: t0 + k dt up to t0 +
+        duration; a last, shorter interval if duration is not a multiple of dt (within
+        1e-9 of one it is rounded to it)."""
         try:
             duration = float(duration)
         except (TypeError, ValueError):
@@ -1154,8 +1154,7 @@ class _Run:
                 if hit is not None and hit[0] > n_av:
                     hit = None
                 n_acc = n_av if hit is None else hit[0]
-                redo = self._estimate(fn, k, x, Xc, n_acc, r if "err" in r else None) \
-                    if self.nsub is not None else None
+                redo = self._estimate(fn, k, x, Xc, n_acc, r) if self.nsub is not None else None
                 if redo is not None:
                     # RK4 above its tolerances here: up to the first such interval, then
                     # that one with the half steps (if they meet the tolerances), or by
@@ -1267,7 +1266,7 @@ class _Run:
             self.nsub = self.nsub0
             self.stats["rk4_step_changes"] += 1
 
-    def _estimate(self, fn, k, x, Xc, n, chunk=None):
+    def _estimate(self, fn, k, x, Xc, n, chunk):
         """Local error of every `err_stride`-th of the first n intervals of an RK4 chunk
         from grid point k (start x, results Xc): each integrated again with the half
         steps; the difference times 16/15 is the error of the result, and 1/16 of it that
@@ -1281,27 +1280,23 @@ class _Run:
         samples' estimates and the domain check (`_RK4Fns.chunk_scan`)."""
         if not n:
             return None
-        low = np.any(Xc[:n] <= self.hi.lower, axis=1) if chunk is None else \
-            chunk["low"][0, :n] > 0
+        low = chunk["low"][0, :n] > 0
         if low.any():        # a state outside its domain (an absolute pressure below zero)
             out = np.nonzero(low)[0]
             return self._refuse_out_of_domain(k, Xc[out[0]], int(out[-1]) + 1)
-        if chunk is not None:
-            err = chunk["err"][0, : -(-n // self.hi.err_stride)]
-            self.stats["rk4_error_samples"] += len(err)
-            e = err.max()
-            if e <= 1:           # (False for a NaN)
-                self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(e))
-                return None
-            err = np.where(np.isfinite(err), err, np.inf)
+        err = chunk["err"][0, : -(-n // self.hi.err_stride)]
+        self.stats["rk4_error_samples"] += len(err)
+        e = err.max()
+        if e <= 1:           # (False for a NaN)
+            self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(e))
+            return None
+        # a sample above the tolerance (or not finite): every interval through the last
+        # such sample's stretch
+        last = int(np.nonzero(~(err <= 1))[0][-1])
         XX = np.vstack([x[None, :], Xc]) / self.n
-        if chunk is None:
-            err, fine = self._local_errors(fn, k, XX, np.arange(0, n, self.hi.err_stride))
+        i = np.arange(0, min(n, (last + 1) * self.hi.err_stride))
+        err, fine = self._local_errors(fn, k, XX, i)
         bad = np.nonzero(err > 1)[0]
-        if len(bad):
-            i = np.arange(0, min(n, int(bad[-1]) * self.hi.err_stride + self.hi.err_stride))
-            err, fine = self._local_errors(fn, k, XX, i)
-            bad = np.nonzero(err > 1)[0]
         ok = err[err <= 1]
         if len(ok):
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], float(ok.max()))
@@ -1375,7 +1370,8 @@ class _Run:
     @staticmethod
     def _candidates1(ga, gda, gb, gdb, h, tol):
         """`_candidates` for one interval ((ng,) arrays), in Python floats (a few guards:
-        faster than numpy's calls); returns the candidate guards' indices."""
+        17 us against numpy's 80 us here); returns the candidate guards' indices. The same
+        rule as `_candidates` (tests/test_fixed_step.py holds them equal)."""
         out = []
         for j, (a, da, b, db, e) in enumerate(zip(ga.tolist(), gda.tolist(), gb.tolist(),
                                                   gdb.tolist(), tol.tolist())):
@@ -1396,7 +1392,6 @@ class _Run:
         if valley.any():
             va = np.nonzero(valley)
             herm = _HERMITE @ np.array([ga[va], h * gda[va], gb[va], h * gdb[va]])
-            change = change.copy()
             change[va] |= herm.min(axis=0) < 0
         return change
 
@@ -1433,6 +1428,4 @@ class _Run:
         if not len(hit):
             return None
         i = int(hit[0])
-        if cross[i]:
-            return i, "cross"
-        return i + 1, "step"
+        return (i, "cross") if cross[i] else (i + 1, "step")
