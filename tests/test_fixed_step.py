@@ -229,21 +229,98 @@ def test_rk4_result_below_a_states_physical_limit_goes_to_cvodes():
 
 
 def test_one_interval_candidate_test_is_the_scans_rule():
-    """The event loop's per-interval candidate test (Python floats) and the chunk scan's
-    (numpy) are one rule: a sign change from >= -tol to < 0, or a Hermite dip between
-    positive ends. Random guards: sign changes, dips and neither, each many times."""
+    """The event loop's per-interval candidate test (Python floats), the chunk scan's
+    (numpy) and the compiled chunk's (scan.c) are one rule: a sign change from >= -tol
+    to < 0, or a Hermite dip between positive ends. Random guards: sign changes, dips
+    and neither, each many times; values within the noise level of zero among them."""
     rng = np.random.default_rng(7)
     run = _Run.__new__(_Run)
     kinds = {"change": 0, "dip": 0, "none": 0}
+    cscan = None
+    if HAVE_CC:
+        hi = HybridIntegrator(system(Decay()), 1e-3, integrator="rk4")
+        cscan = hi.fns(hi.system.initial_mode, hi.default_nsub()).cscan
     for _ in range(2000):
         ga, gb = rng.normal(size=4) * 1e-3, rng.normal(size=4) * 1e-3
         gda, gdb = rng.normal(size=4), rng.normal(size=4)
         tol = np.abs(rng.normal(size=4)) * 1e-4
+        ga[rng.random(4) < 0.2] *= 0.05                   # within the noise level
+        gb[rng.random(4) < 0.2] *= 0.05
         want = np.nonzero(run._candidates(ga, gda, gb, gdb, 1e-3, tol))[0].tolist()
         assert _Run._candidates1(ga, gda, gb, gdb, 1e-3, tol) == want
+        if cscan is not None:
+            assert [j for j in range(4) if cscan.candidate(ga[j], gda[j], gb[j], gdb[j],
+                                                           1e-3, tol[j])] == want
         for j in range(4):
             if j in want:
                 kinds["change" if gb[j] < 0 else "dip"] += 1
             else:
                 kinds["none"] += 1
     assert min(kinds.values()) > 30, kinds            # every branch taken
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
+    """The compiled chunk (scan.c) and the CasADi one (`_RK4Fns.chunk_scan`, the
+    interpreter's) from the same points of a run with events: the same states, guards,
+    noise levels, error samples and domain counts on the intervals the compiled one
+    computes, and it stops exactly after the first interval where the scan's rule
+    (`_Run._candidates`) finds a candidate crossing, or runs the whole chunk if none."""
+    from barrel_ocp.jobs.simulate import road_overrides
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ax = ElevationAxis(integrator="rk4", road="iso8608:B")
+    res = ax.run(1.5, road_overrides(ax, 40.0, None))
+    hi = ax.integrator
+    assert len(res.events) > 20
+    run = _Run.__new__(_Run)
+    stops = {0: 0, 1: 0}
+    for i, k in enumerate(np.linspace(10, len(res.t) - 202, 40).astype(int)):
+        M = (200, 6)[i % 2]                 # (events every 10 ms or so: short ones end)
+        fn = hi.fns(res.modes[res.mode_index[k]], hi.default_nsub())
+        x0 = res.x[k] / hi.nominal
+        U = res.u[k: k + M + 1]
+        c, stop = fn.cscan(x0, res.params, res.t[k], U, M, hi.dt, fn.nsub)
+        ref = hi.call(fn.chunk_scan(M, hi.dt), x0=x0, p=np.concatenate([res.params, [res.t[k]]]),
+                      u=U.T)
+        n = c["xf"].shape[1]
+        stops[stop] += 1
+        assert stop in (0, 1) and (stop == 1 or n == M)
+        np.testing.assert_allclose(c["xf"], ref["xf"][:, :n], rtol=1e-12, atol=1e-14)
+        for key in ("g", "gdot", "n"):
+            np.testing.assert_allclose(c[key], ref[key][:, : n + 1], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(c["err"], ref["err"][:, : -(-n // hi.err_stride)],
+                                   rtol=1e-8, atol=1e-12)
+        assert np.array_equal(c["low"], ref["low"][:, :n])
+        g, gd = ref["g"], ref["gdot"]
+        tol = hi.solver_opts["abstol"] * ref["n"][:, 0] + 4 * hi.event_tol * np.abs(gd[:, 0])
+        cand = np.nonzero(run._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], hi.dt,
+                                          tol).any(axis=0))[0]
+        assert (cand[0] + 1 if len(cand) else M) == n
+    assert min(stops.values()) >= 3, stops           # both outcomes seen
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_run_with_the_compiled_chunk_is_the_run_with_the_casadi_chunk(monkeypatch):
+    """The elevation axis at 40 km/h with the compiled chunks and pieces, and with the
+    CasADi ones: the same events, the same trajectory (the chunks split the run
+    differently, so the sampled error estimates fall on other intervals: equal to 1e-9)."""
+    from barrel_ocp.core import hybrid
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ov = {"road.speed": 40 / 3.6}
+    fast = ElevationAxis(integrator="rk4").run(3.0, ov)
+    orig = hybrid._RK4Fns.__init__
+
+    def without_c(self, *a, **k):
+        orig(self, *a, **k)
+        self.cscan = None
+    monkeypatch.setattr(hybrid._RK4Fns, "__init__", without_c)
+    slow = ElevationAxis(integrator="rk4").run(3.0, ov)
+    assert fast.stats["rk4_chunk_intervals"] < slow.stats["rk4_chunk_intervals"]
+    assert [(e.guard, e.mode_after) for e in fast.events] == \
+        [(e.guard, e.mode_after) for e in slow.events]
+    assert max(abs(a.t - b.t) for a, b in zip(fast.events, slow.events)) < 1e-9
+    assert np.abs((fast.x - slow.x) / hi_scale(fast)).max() < 1e-9
+
+
+def hi_scale(res):
+    return np.maximum(np.abs(res.x).max(axis=0), 1e-300)

@@ -26,6 +26,7 @@ loads the library without compiling. Without a compiler the functions run interp
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
@@ -33,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from importlib import resources
 from pathlib import Path
 
 import casadi as ca
@@ -135,6 +137,102 @@ def stability_limit(eigenvalues) -> float:
     return float(np.min(lo / np.abs(lam)))
 
 
+# ---- the compiled chunk ------------------------------------------------------------------
+def scan_source() -> str:
+    """scan.c: the RK4 chunk with its event loop's checks, stopping at the first candidate
+    crossing (compiled after a mode's generated bo_step and bo_g)."""
+    return (resources.files(__package__) / "scan.c").read_text()
+
+
+class CompiledScan:
+    """bo_scan of a mode's library (scan.c) called on numpy arrays. Sized for chunks of up
+    to M intervals; the run's constants (scales, limits, tolerances) are given once."""
+
+    def __init__(self, so: Path, nx: int, npar: int, nu: int, ng: int, M: int, stride: int,
+                 nominal, lower, rtol: float, atol: float, abstol: float, event_tol: float,
+                 hermite):
+        self._lib = ctypes.CDLL(str(so))
+        f = self._lib.bo_scan
+        i, d, v = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+        f.restype = i
+        f.argtypes = [i, i, i, i, v, v, d, v, i, d, i, v, v, d, d, d, d, i, v, i,
+                      v, v, v, v, v, v, v]
+        fp = self._lib.bo_piece
+        fp.restype = i
+        fp.argtypes = [i, i, i, v, v, d, d, v, i, i, v, d, d, v, v, v, v, v, v]
+        self._fp = fp
+        fc = self._lib.bo_candidate
+        fc.restype = i
+        fc.argtypes = [d, d, d, d, d, d, v, i]
+        self._fc = fc
+        self._f, self.M, self._dims = f, M, (nx, npar, nu, ng)
+        self._stride = stride
+        # inputs copied into and outputs read from these buffers (row i = column i of the
+        # CasADi column-major layout); their addresses are taken once (5 us each a call)
+        self._x0, self._p, self._U = np.empty(nx), np.empty(npar), np.empty((M + 1, nu))
+        self._X, self._G = np.empty((M, nx)), np.empty((M + 1, max(ng, 1)))
+        self._GD, self._N = np.empty_like(self._G), np.empty_like(self._G)
+        self._err, self._low = np.empty(-(-M // stride)), np.empty(M)
+        self._stop = ctypes.c_int(0)
+        self._keep = [np.ascontiguousarray(nominal, float), np.ascontiguousarray(lower, float),
+                      np.ascontiguousarray(hermite, float)]
+        nom, low, herm = (a.ctypes.data for a in self._keep)
+        self._u = np.empty(nu)
+        self._piece = {k: np.empty(nx) for k in ("xf", "xfine")}
+        self._piece.update({"err": np.zeros((1, 1)), "g": np.empty(max(ng, 1)),
+                            "gdot": np.empty(max(ng, 1)), "n": np.empty(max(ng, 1))})
+        pc = self._piece
+        self._pargs = ((nx, npar, ng, self._x0.ctypes.data, self._p.ctypes.data),
+                       (self._u.ctypes.data,),
+                       (nom, rtol, atol, *[pc[k].ctypes.data for k in ("xf", "xfine", "err",
+                                                                       "g", "gdot", "n")]))
+        self._args = (
+            (nx, npar, nu, ng, self._x0.ctypes.data, self._p.ctypes.data),
+            (self._U.ctypes.data,),
+            (nom, low, rtol, atol, abstol, event_tol, stride, herm, len(hermite),
+             *[a.ctypes.data for a in (self._X, self._G, self._GD, self._N, self._err,
+                                       self._low)], ctypes.addressof(self._stop)))
+
+    def __call__(self, x0, p, t0: float, U, M: int, dt: float, nsub: int):
+        """Up to M intervals of dt from (t0, x0 scaled), U (M + 1, nu) the inputs at the
+        points: ({xf (nx, n), g, gdot, n (ng, n + 1), err, low (1, ...)}: the chunk_scan
+        outputs of the n intervals computed, copies), stop (1: a candidate crossing in the
+        last interval, 2: a non-finite state there, 0: neither)."""
+        if M > self.M:
+            raise ValueError(f"bo_scan: {M} intervals; the buffers hold {self.M}")
+        self._x0[:], self._p[:], self._U[: M + 1] = x0, p, U
+        a, b, c = self._args
+        n = self._f(*a, t0, *b, M, dt, nsub, *c)
+        if n == 0:
+            raise MemoryError("bo_scan: out of memory")
+        ng = self._dims[3]
+        out = {"xf": self._X[:n].T.copy(), "g": self._G[: n + 1, :ng].T.copy(),
+               "gdot": self._GD[: n + 1, :ng].T.copy(), "n": self._N[: n + 1, :ng].T.copy(),
+               "err": self._err[None, : -(-n // self._stride)].copy(),
+               "low": self._low[None, :n].copy()}
+        return out, self._stop.value
+
+    def candidate(self, a: float, da: float, b: float, db: float, h: float,
+                  tol: float) -> bool:
+        """The chunk's candidate test of one guard over one interval (for the tests)."""
+        herm = self._keep[2]
+        return bool(self._fc(a, da, b, db, h, tol, herm.ctypes.data, len(herm)))
+
+    def piece(self, x0, p, t0: float, h: float, u, nsub: int, check: bool) -> dict:
+        """One piece of h from (t0, x0 scaled) with u held: {xf, xfine, err (1, 1), g,
+        gdot, n} as `_RK4Fns.piece` gives them (xfine and err with `check`), copies."""
+        self._x0[:], self._p[:], self._u[:] = x0, p, u
+        a, b, c = self._pargs
+        if not self._fp(*a, t0, h, *b, nsub, int(check), *c):
+            raise MemoryError("bo_piece: out of memory")
+        ng, pc = self._dims[3], self._piece
+        out = {"xf": pc["xf"].copy(), "g": pc["g"][:ng].copy(), "gdot": pc["gdot"][:ng].copy(),
+               "n": pc["n"][:ng].copy()}
+        if check:
+            out.update(xfine=pc["xfine"].copy(), err=pc["err"].copy())
+        return out
+
+
 # ---- compilation -----------------------------------------------------------------------------
 def cache_dir() -> Path:
     env = os.environ.get("BARREL_OCP_CACHE")
@@ -152,12 +250,14 @@ def find_compiler() -> str | None:
     return shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_functions(funcs: list, tag: str, stats: dict, flags=None) -> list | None:
+def compile_functions(funcs: list, tag: str, stats: dict, flags=None, extra: str = ""):
     """The Functions `funcs` (SX, dense) compiled into one shared library and loaded with
-    casadi.external (same names, inputs and outputs), or None without a compiler (or when
-    compiling fails; one line on stderr). `stats` accumulates compile_s, libraries_compiled,
-    libraries_reused and the compiler. `flags`: the compiler flags (default CFLAGS, -O0
-    for a source above LARGE_SOURCE)."""
+    casadi.external (same names, inputs and outputs), with the library's path: (list,
+    Path); or None without a compiler (or when compiling fails; one line on stderr).
+    `extra`: C source compiled after the generated one (it may call the functions by
+    name). `stats` accumulates compile_s, libraries_compiled, libraries_reused and the
+    compiler. `flags`: the compiler flags (default CFLAGS, -O0 for a source above
+    LARGE_SOURCE)."""
     t0 = time.perf_counter()
     cc = find_compiler()
     stats["compiler"] = cc
@@ -165,7 +265,7 @@ def compile_functions(funcs: list, tag: str, stats: dict, flags=None) -> list | 
         _say_once("barrel-ocp: no C compiler found (gcc, cc or $CC): the rk4 integrator runs "
                   "interpreted (about 2-3x slower); install gcc to compile it")
         return None
-    src = c_source(funcs, tag)
+    src = c_source(funcs, tag) + extra
     if flags is None:
         flags = CFLAGS if len(src) <= LARGE_SOURCE else ("-O0", *CFLAGS[1:])
         stats["cflags"] = " ".join(flags)
@@ -188,7 +288,7 @@ def compile_functions(funcs: list, tag: str, stats: dict, flags=None) -> list | 
         stats["libraries_compiled"] = stats.get("libraries_compiled", 0) + 1
     out = [ca.external(F.name(), str(so)) for F in funcs]
     stats["compile_s"] = stats.get("compile_s", 0.0) + time.perf_counter() - t0
-    return out
+    return out, so
 
 
 def c_source(funcs: list, name: str) -> str:

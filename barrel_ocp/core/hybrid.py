@@ -278,17 +278,25 @@ class _RK4Fns(_ModeFns):
                  ca.Function("bo_jac", [t, xa, s.p, s.u], [jac], ["t", "x", "p", "u"], ["J"]),
                  named(self.f, "bo_f"), named(self.g, "bo_g")]
         funcs += [named(R, f"bo_reset{i}") for i, R in enumerate(self.jumps)]
+        lib, so, self.cscan = None, None, None
         if hi.compiled:
             name = s.mode_names(mode).replace("+", "p").replace("-", "m")
-            # (one step compiled, composed nsub times: one library serves every nsub)
+            # (one step compiled, composed nsub times: one library serves every nsub; the
+            # chunk with its checks in C, scan.c)
             tag = "_".join(["bo", *"".join(c if c.isalnum() else " " for c in name).split()])
-            lib = fixed_step.compile_functions(funcs[:4], tag, hi.build_stats)
+            built = fixed_step.compile_functions(funcs[:4], tag, hi.build_stats,
+                                                 extra=fixed_step.scan_source())
+            if built is not None:
+                lib, so = built
             if lib is not None and funcs[4:]:      # the resets, once per event: -O0
                 cold = fixed_step.compile_functions(funcs[4:], tag + "_resets", hi.build_stats,
                                                     fixed_step.COLD_CFLAGS)
-                lib = lib + cold if cold is not None else None
-        else:
-            lib = None
+                lib = lib + cold[0] if cold is not None else None
+        if lib is not None:
+            self.cscan = fixed_step.CompiledScan(
+                so, hi.nx + hi.nq, self.npar, s.u.numel(), self.ng, hi.chunk, hi.err_stride,
+                hi.nominal, np.where(np.isfinite(hi.lower), hi.lower, -np.inf), hi.rk4_rtol,
+                hi.rk4_atol, hi.solver_opts["abstol"], hi.event_tol, _HERMITE)
         (step, self.jac, self.f, self.g), self.jumps = (lib or funcs)[:4], (lib or funcs)[4:]
         # the compiled step composed n times; interpreted: the steps written out (1.5x
         # faster than composed)
@@ -781,7 +789,7 @@ class _Run:
                                "rk4_step_changes": 0, "rk4_step_min_s": hi.dt / nsub,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
                                "rk4_half_step_intervals": 0,
-                               "rk4_cvodes_intervals": 0})
+                               "rk4_cvodes_intervals": 0, "rk4_chunk_intervals": 0})
         self.progress = None
         self._memo = []         # [(fn, t, x, u, guards)]: recent guard values (`guards`)
 
@@ -817,7 +825,8 @@ class _Run:
             if self.nsub is None:
                 r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
                 return r["xf"].ravel() * self.n
-            r = self.hi.call(fn.piece(check), x0=xs, p=pp, u=ua)
+            r = self.hi.call(fn.piece(check), x0=xs, p=pp, u=ua) if fn.cscan is None else \
+                fn.cscan.piece(xs, self.p, ta, tb - ta, ua, fn.nsub, check)
             coarse = r["xf"].ravel()
             if not np.all(np.isfinite(coarse)):
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
@@ -1108,6 +1117,7 @@ class _Run:
         M_min = max(1, min(M_max, hi.chunk // 10))
         M = M_max
         fallback_until = 0
+        stepped = bool(self.step_u.any())
         while k < nt - 1:
             if on_grid and k and np.any((self.u[k] != self.u[k - 1])[self.step_u]):
                 # An input step may push a guard past zero: check as on entry. (A smooth
@@ -1117,17 +1127,31 @@ class _Run:
                 if S is not None:
                     SS[k] = S
             fn = self.fns(self.mode)
-            r = None
+            r = c_hit = None
             if on_grid and fallback_until <= k < n_uni:
                 n_av = min(M, n_uni - k)
                 pp = np.concatenate([self.p, [t_cur]])
                 self.stats["chunks"] += 1
                 try:
-                    if S is None and self.nsub is not None:
+                    if S is None and self.nsub is not None and fn.cscan is not None \
+                            and not stepped:
+                        # RK4 compiled: the chunk stops at its first candidate crossing,
+                        # so it is always the longest (scan.c)
+                        n_av = min(M_max, n_uni - k)
+                        r, stop = fn.cscan(x / self.n, self.p, t_cur,
+                                           self._inputs(k, n_av + 1), n_av, hi.dt, fn.nsub)
+                        n_av = r["xf"].shape[1]
+                        self.stats["rk4_chunk_intervals"] += n_av
+                        Xc = (r["xf"] * self.n[:, None]).T
+                        if stop == 2:
+                            raise NumericalError("rk4: non-finite state in a chunk")
+                        c_hit = (n_av - 1, "cross") if stop == 1 else False
+                    elif S is None and self.nsub is not None:
                         # RK4: the guards on the chunk's points and the sampled error
                         # estimates come with it (`_scan`, `_estimate`)
                         r = self.hi.call(fn.chunk_scan(M, hi.dt), x0=x / self.n, p=pp,
                                          u=self._inputs(k, M + 1).T)
+                        self.stats["rk4_chunk_intervals"] += M
                         Xc = (r["xf"] * self.n[:, None]).T[:n_av]
                         if not np.all(np.isfinite(Xc)):
                             raise NumericalError("rk4: non-finite state in a chunk")
@@ -1150,9 +1174,12 @@ class _Run:
                     fallback_until = k + M
                     self.stats["chunk_fallbacks"] = self.stats.get("chunk_fallbacks", 0) + 1
             if r is not None:
-                hit = self._scan(fn, k, x, Xc, r)
-                if hit is not None and hit[0] > n_av:
-                    hit = None
+                if c_hit is None:
+                    hit = self._scan(fn, k, x, Xc, r)
+                    if hit is not None and hit[0] > n_av:
+                        hit = None
+                else:
+                    hit = c_hit or None
                 n_acc = n_av if hit is None else hit[0]
                 redo = self._estimate(fn, k, x, Xc, n_acc, r) if self.nsub is not None else None
                 if redo is not None:
