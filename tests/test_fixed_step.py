@@ -103,14 +103,15 @@ def test_stability_limit_of_rk4():
 def test_a_step_above_the_stability_limit_is_refused():
     """k = 1e4 1/s: the limit is 2.785e-4 s; a 1 ms step is refused. The default step is
     at most half the limit (h k <= 1.39): stable, but one step's growth R(-h k) is off
-    e^(-h k) by 7 % at h k = 1.25, which the error estimate sees: CVODES takes those
-    intervals (or, with fallback off, the run is refused)."""
+    e^(-h k) by 7 % at h k = 1.25, which the error estimate sees: those intervals are
+    integrated again with 16x the steps (compiled; CVODES takes them where that misses
+    too, or without a compiler), or, with fallback off, the run is refused."""
     s = system(Decay(k=1e4, k_fast=1e4))
     with pytest.raises(InputError, match="stability"):
         HybridIntegrator(s, 1e-3, integrator="rk4", rk4_step=1e-3).run(0.01)
     r = HybridIntegrator(s, 1e-3, integrator="rk4", rtol=1e-10, atol=1e-12).run(0.003)
     assert r.stats["rk4_step_s"] <= 0.5 * 2.7853e-4 * 1.0001
-    assert r.stats["rk4_cvodes_intervals"] > 0
+    assert r.stats["rk4_refined_intervals" if HAVE_CC else "rk4_cvodes_intervals"] > 0
     assert np.abs(r.state("decay.x") - np.exp(-1e4 * r.t)).max() < 1e-8
     with pytest.raises(RK4Refused, match="local error"):
         HybridIntegrator(s, 1e-3, integrator="rk4", fallback=False).run(0.003)
@@ -302,11 +303,14 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
 def test_run_with_the_compiled_chunk_is_the_run_with_the_casadi_chunk(monkeypatch):
     """The elevation axis at 40 km/h with the compiled chunks and pieces, and with the
-    CasADi ones: the same events, the same trajectory (the chunks split the run
-    differently, so the sampled error estimates fall on other intervals: equal to 1e-9)."""
+    CasADi ones: the same events, the same trajectory (equal to 1e-9: the chunks split
+    the run differently, so the sampled error estimates fall on other intervals).
+    Intervals that both miss go to CVODES in both runs (the refined steps are the
+    compiled path's)."""
     from barrel_ocp.core import hybrid
     from barrel_ocp.systems.elevation_axis import ElevationAxis
     ov = {"road.speed": 40 / 3.6}
+    monkeypatch.setattr(hybrid._Run, "_refined", lambda self, *a: None)
     fast = ElevationAxis(integrator="rk4").run(3.0, ov)
     orig = hybrid._RK4Fns.__init__
 

@@ -53,6 +53,13 @@ LARGE_SOURCE = 2_000_000
 DEFAULT_STEP_S = 5e-4
 #: The default step is at most this fraction of the stability limit at the start.
 STABILITY_MARGIN = 0.5
+#: An interval that the step and its half both miss is integrated with REFINE times the
+#: steps (checked against 2 REFINE) before CVODES takes it. On the elevation axis's ISO
+#: 8608 road these are the steep switches of the friction feed-forward filter's tanh sign:
+#: at 4x / 16x / 64x the steps their errors were 12-36 / 3-9 / <= 0.74 x the tolerance, so
+#: 16x with its 32x check passes (32x's error is 1/16 of 16x's) at about 0.2 ms an interval
+#: against CVODES's 1.7 ms.
+REFINE = 16
 
 _said: set = set()
 

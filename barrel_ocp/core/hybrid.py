@@ -789,7 +789,8 @@ class _Run:
                                "rk4_step_changes": 0, "rk4_step_min_s": hi.dt / nsub,
                                "rk4_local_error": 0.0, "rk4_error_samples": 0,
                                "rk4_half_step_intervals": 0,
-                               "rk4_cvodes_intervals": 0, "rk4_chunk_intervals": 0})
+                               "rk4_refined_intervals": 0, "rk4_cvodes_intervals": 0,
+                               "rk4_chunk_intervals": 0})
         self.progress = None
         self._memo = []         # [(fn, t, x, u, guards)]: recent guard values (`guards`)
 
@@ -831,7 +832,7 @@ class _Run:
             if not np.all(np.isfinite(coarse)):
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
                                  f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
-            xs_b = self._checked_part(ta, tb, xs, pp, ua, coarse, r["xfine"].ravel(),
+            xs_b = self._checked_part(fn, ta, tb, xs, pp, ua, coarse, r["xfine"].ravel(),
                                       float(r["err"][0, 0])) if check else coarse
             xb = xs_b * self.n
             if xs_b is coarse and fn.ng:    # the guards at the end come with it (`guards`)
@@ -845,11 +846,12 @@ class _Run:
         xb, Sb = self._aug_split(r["xf"], 1)
         return xb[0], Sb[0]
 
-    def _checked_part(self, ta, tb, xs, pp, ua, coarse, fine, err):
+    def _checked_part(self, fn, ta, tb, xs, pp, ua, coarse, fine, err):
         """An RK4 piece between events (scaled states: from xs, the result `coarse`, the
         half steps' `fine`, the error estimate `err` of coarse) with the chunks' error
         test (`_estimate`): `coarse` within the tolerances, else the half steps' result
-        where that is within them, else CVODES's (or refused, with fallback off)."""
+        where that is within them, else (fallback on) that of REFINE times the steps
+        (`_refined`) or CVODES's; refused with fallback off."""
         x_out = np.minimum(coarse, fine) * self.n       # (nominal scales are positive)
         if np.any(x_out <= self.hi.lower):   # outside a state's domain: CVODES, or refused
             self._refuse_out_of_domain(int(np.searchsorted(self.tg, ta, side="right")) - 1,
@@ -868,6 +870,9 @@ class _Run:
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) between "
                              f"t = {ta:.6f} s and {tb:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
+        xs_b = self._refined(fn, ta, tb, xs, ua)
+        if xs_b is not None:
+            return xs_b
         self.stats["rk4_cvodes_intervals"] += 1
         r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs, p=pp, u=ua)
         return r["xf"].ravel()
@@ -1339,15 +1344,38 @@ class _Run:
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
                              f"{self.tg[k + j]:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
-        # That interval alone by CVODES: the intervals after it start from its result
-        # (a near-discontinuity, as a steep tanh's switch, fails one or two intervals in
-        # a stretch that RK4 integrates well).
-        self.stats["rk4_cvodes_intervals"] += 1
+        # That interval alone with REFINE times the steps, else by CVODES: the intervals
+        # after it start from its result (a near-discontinuity, as a steep tanh's switch,
+        # fails one or two intervals in a stretch that RK4 integrates well).
         t_j = self.tg[k + j]
+        xs_j = self._refined(fn, t_j, self.tg[k + j + 1], XX[j], self.u[k + j])
+        if xs_j is not None:
+            return np.vstack([Xc[:j], xs_j * self.n])
+        self.stats["rk4_cvodes_intervals"] += 1
         r = self._call(self.hi.fns(self.mode).part, "between events", t_j, x0=XX[j],
                        p=np.concatenate([self.p, [t_j, self.tg[k + j + 1] - t_j]]),
                        u=self.u[k + j])
         return np.vstack([Xc[:j], r["xf"].T * self.n])
+
+    def _refined(self, fn, ta, tb, xs, ua):
+        """An interval that the RK4 step and its half both miss, integrated with
+        fixed_step.REFINE times the steps and checked against twice that (`_checked_part`'s
+        test: that result within the tolerances, else the finer one within them): the
+        scaled result, or None (then CVODES takes it). Compiled runs only."""
+        if fn.cscan is None:
+            return None
+        n = fn.nsub * fixed_step.REFINE
+        r = fn.cscan.piece(xs, self.p, ta, tb - ta, ua, n, True)
+        err = float(r["err"][0, 0])
+        x_out = np.minimum(r["xf"], r["xfine"]) * self.n
+        if not np.isfinite(err) or np.any(x_out <= self.hi.lower):
+            return None
+        for xs_b, e in ((r["xf"], err), (r["xfine"], err / 16)):
+            if e <= 1:
+                self.stats["rk4_refined_intervals"] += 1
+                self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], e)
+                return xs_b
+        return None
 
     def _refuse_out_of_domain(self, k, x_bad, m):
         """RK4 left a state's domain (`Fragment.state`'s lower): m intervals from grid

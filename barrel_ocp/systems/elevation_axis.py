@@ -219,6 +219,7 @@ class ElevationAxis:
             integrator=integrator, rk4_step=rk4_step)
         self._x0_fn = self._initial_state_function()
         self._road_fn, self.road_params, self._road_perm = self._road_function()
+        self._road_last = None      # the last road samples (`road_inputs`)
 
     # ---- parameters ---------------------------------------------------------------------
     def _check(self, v):
@@ -341,13 +342,20 @@ class ElevationAxis:
 
     def road_inputs(self, p, tg) -> tuple[np.ndarray, float]:
         """(input samples (len(tg), nu), interpolation error bound [m]) of the sampled
-        road on the grid `tg` for the parameter vector `p`; (None, 0) without one."""
+        road on the grid `tg` for the parameter vector `p`; (None, 0) without one. The
+        last samples are kept: a run on the same grid with the same road parameters
+        (contacts, speeds, phases, class) takes a copy of them."""
         if self._road_fn is None:
             return None, 0.0
         s0, v, ph, gd = (np.array(o, float).ravel() for o in self._road_fn(p))
+        key = np.concatenate([s0, v, ph, gd])
+        last = self._road_last
+        if last is not None and np.array_equal(last[0], key) and np.array_equal(last[1], tg):
+            return last[2].copy(), last[3]
         V, bound = self.system.sampled_road.samples(tg, list(zip(s0, v)), ph, float(gd[0]))
         U = np.empty((len(tg), len(self.system.input_names)))
         U[:, self._road_perm] = V
+        self._road_last = (key, np.array(tg, float), U.copy(), bound)
         return U, bound
 
     def initial_state(self, p) -> np.ndarray:
