@@ -166,7 +166,7 @@ class CompiledScan:
                       v, v, v, v, v, v, v]
         fp = self._lib.bo_piece
         fp.restype = i
-        fp.argtypes = [i, i, i, v, v, d, d, v, i, i, v, d, d, v, v, v, v, v, v]
+        fp.argtypes = [i, i, i, v, v, d, d, v, i, i, v, d, d, d, d, v, v, v, v, v, v, v]
         self._fp = fp
         fc = self._lib.bo_candidate
         fc.restype = i
@@ -186,13 +186,14 @@ class CompiledScan:
         nom, low, herm = (a.ctypes.data for a in self._keep)
         self._u = np.empty(nu)
         self._piece = {k: np.empty(nx) for k in ("xf", "xfine")}
-        self._piece.update({"err": np.zeros((1, 1)), "g": np.empty(max(ng, 1)),
-                            "gdot": np.empty(max(ng, 1)), "n": np.empty(max(ng, 1))})
+        self._piece.update({"err": np.zeros((1, 1)),
+                            **{k: np.empty(max(ng, 1)) for k in ("g", "gdot", "n", "tol")}})
         pc = self._piece
         self._pargs = ((nx, npar, ng, self._x0.ctypes.data, self._p.ctypes.data),
                        (self._u.ctypes.data,),
-                       (nom, rtol, atol, *[pc[k].ctypes.data for k in ("xf", "xfine", "err",
-                                                                       "g", "gdot", "n")]))
+                       (nom, rtol, atol, abstol, event_tol,
+                        *[pc[k].ctypes.data for k in ("xf", "xfine", "err", "g", "gdot", "n",
+                                                      "tol")]))
         self._args = (
             (nx, npar, nu, ng, self._x0.ctypes.data, self._p.ctypes.data),
             (self._U.ctypes.data,),
@@ -227,14 +228,14 @@ class CompiledScan:
 
     def piece(self, x0, p, t0: float, h: float, u, nsub: int, check: bool) -> dict:
         """One piece of h from (t0, x0 scaled) with u held: {xf, xfine, err (1, 1), g,
-        gdot, n} as `_RK4Fns.piece` gives them (xfine and err with `check`), copies."""
+        gdot, n} as `_RK4Fns.piece` gives them (xfine and err with `check`) and tol, the
+        guards' tolerances (`_Run.gtol`); copies."""
         self._x0[:], self._p[:], self._u[:] = x0, p, u
         a, b, c = self._pargs
         if not self._fp(*a, t0, h, *b, nsub, int(check), *c):
             raise MemoryError("bo_piece: out of memory")
         ng, pc = self._dims[3], self._piece
-        out = {"xf": pc["xf"].copy(), "g": pc["g"][:ng].copy(), "gdot": pc["gdot"][:ng].copy(),
-               "n": pc["n"][:ng].copy()}
+        out = {"xf": pc["xf"].copy(), **{k: pc[k][:ng].copy() for k in ("g", "gdot", "n", "tol")}}
         if check:
             out.update(xfine=pc["xfine"].copy(), err=pc["err"].copy())
         return out

@@ -825,33 +825,37 @@ class _Run:
         `check` False: an RK4 piece without its error test (`_checked_part`), for the
         iterates of event location, whose accepted end is integrated again with it."""
         self.stats["part_calls"] += 1
-        pp = np.concatenate([self.p, [ta, tb - ta]])
         xs = xa / self.n
         if Sa is None:
             if self.nsub is None:
-                r = self._call(fn.part, "between events", ta, x0=xs, p=pp, u=ua)
+                r = self._call(fn.part, "between events", ta, x0=xs,
+                               p=np.concatenate([self.p, [ta, tb - ta]]), u=ua)
                 return r["xf"].ravel() * self.n
-            r = self.hi.call(fn.piece(check), x0=xs, p=pp, u=ua) if fn.cscan is None else \
-                fn.cscan.piece(xs, self.p, ta, tb - ta, ua, fn.nsub, check)
+            if fn.cscan is None:
+                r = self.hi.call(fn.piece(check), x0=xs,
+                                 p=np.concatenate([self.p, [ta, tb - ta]]), u=ua)
+            else:
+                r = fn.cscan.piece(xs, self.p, ta, tb - ta, ua, fn.nsub, check)
             coarse = r["xf"].ravel()
-            if not np.all(np.isfinite(coarse)):
+            if not np.isfinite(coarse).all():
                 raise RK4Refused(f"rk4: non-finite state between t = {ta:.6f} s and "
                                  f"{tb:.6f} s in mode {self.hi.system.mode_names(self.mode)}")
-            xs_b = self._checked_part(fn, ta, tb, xs, pp, ua, coarse, r["xfine"].ravel(),
+            xs_b = self._checked_part(fn, ta, tb, xs, ua, coarse, r["xfine"].ravel(),
                                       float(r["err"][0, 0])) if check else coarse
             xb = xs_b * self.n
             if xs_b is coarse and fn.ng:    # the guards at the end come with it (`guards`)
                 gd = r["gdot"].ravel()
-                self._remember(fn, tb, xb, ua, (r["g"].ravel(), gd,
-                                                self.gtol(r["n"].ravel(), gd)))
+                tol = r["tol"] if "tol" in r else self.gtol(r["n"].ravel(), gd)
+                self._remember(fn, tb, xb, ua, (r["g"].ravel(), gd, tol))
             return xb
+        pp = np.concatenate([self.p, [ta, tb - ta]])
         F = fn.sens("part", self.ns)
         r = self._call(F, "(sensitivities)", ta, x0=self._aug_x0(xs, Sa),
                        p=np.concatenate([pp, self._aug_seeds()]), u=ua)
         xb, Sb = self._aug_split(r["xf"], 1)
         return xb[0], Sb[0]
 
-    def _checked_part(self, fn, ta, tb, xs, pp, ua, coarse, fine, err):
+    def _checked_part(self, fn, ta, tb, xs, ua, coarse, fine, err):
         """An RK4 piece between events (scaled states: from xs, the result `coarse`, the
         half steps' `fine`, the error estimate `err` of coarse) with the chunks' error
         test (`_estimate`): `coarse` within the tolerances, else the half steps' result
@@ -879,7 +883,8 @@ class _Run:
         if xs_b is not None:
             return xs_b
         self.stats["rk4_cvodes_intervals"] += 1
-        r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs, p=pp, u=ua)
+        r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs,
+                       p=np.concatenate([self.p, [ta, tb - ta]]), u=ua)
         return r["xf"].ravel()
 
     # The augmented (sensitivity) integrators work on S~ = (dx/dq) / nominal * c, column k

@@ -106,13 +106,15 @@ static double bo_error(const double *xb, const double *fine, double rtol, double
 
 /* One piece between events (`_RK4Fns.piece`): nsub RK4 steps over h from (t0, x0 scaled)
    to xf; with check, also xfine (2 nsub steps) and err, xf's local-error estimate; the
-   guards, their rates and noise levels at (t0 + h, xf). Returns 0 when out of memory. */
+   guards, their rates, noise levels and tolerances (`_Run.gtol`) at (t0 + h, xf).
+   Returns 0 when out of memory. */
 int bo_piece(int nx, int np, int ng, const double *x0, const double *p, double t0, double h,
              const double *u, int nsub, int check, const double *nominal, double rtol,
-             double atol, double *xf, double *xfine, double *err, double *g, double *gd,
-             double *noise) {
+             double atol, double abstol, double event_tol, double *xf, double *xfine,
+             double *err, double *g, double *gd, double *noise, double *tol) {
     bo_work wk;
     double *pp = malloc(sizeof(double) * (np + 2)), *tmp = malloc(sizeof(double) * 2 * nx);
+    int j;
     if (!pp || !tmp || !bo_work_new(&wk)) {
         free(pp); free(tmp);
         return 0;
@@ -124,6 +126,7 @@ int bo_piece(int nx, int np, int ng, const double *x0, const double *p, double t
         *err = bo_error(xf, xfine, rtol, atol, nx);
     }
     if (ng) bo_guards(&wk, t0 + h, xf, nominal, p, u, g, gd, noise, tmp + nx, nx);
+    for (j = 0; j < ng; j++) tol[j] = abstol * noise[j] + 4 * event_tol * fabs(gd[j]);
     bo_work_free(&wk);
     free(pp); free(tmp);
     return 1;
