@@ -17,8 +17,10 @@ Local error: one output interval integrated with n steps and again with 2n steps
 difference times 16/15 estimates the n-step result's error (Richardson: the error of a
 fourth-order method falls 16-fold when the step halves).
 
-Compilation: CasADi's CodeGenerator writes the functions as C; the C compiler (`$CC`,
-else gcc, else cc) builds a shared library in the cache directory
+Compilation: CasADi's CodeGenerator writes the functions as C, and scan.c (the chunk and
+the piece between events as C loops over the generated step and guards, `CompiledScan`)
+is compiled with them; the C compiler (`$CC`, else gcc, else cc) builds a shared library
+in the cache directory
 ($XDG_CACHE_HOME/barrel-ocp, else ~/.cache/barrel-ocp; $BARREL_OCP_CACHE overrides), named
 by a hash of the source, the compiler and its flags, so a second run of the same model
 loads the library without compiling. Without a compiler the functions run interpreted
@@ -152,54 +154,53 @@ def scan_source() -> str:
 
 
 class CompiledScan:
-    """bo_scan of a mode's library (scan.c) called on numpy arrays. Sized for chunks of up
-    to M intervals; the run's constants (scales, limits, tolerances) are given once."""
+    """scan.c of a mode's library on numpy arrays: the chunk (`__call__`), the piece
+    between events (`piece`) and the guards at a point (`guards`). The sizes, the run's
+    constants and the buffers are given to C once (`bo_new`); a call copies its inputs
+    into the buffers and passes what changes (ctypes converts each argument: 5 us for an
+    array's address, so none is passed per call). Chunks of up to M intervals."""
 
     def __init__(self, so: Path, nx: int, npar: int, nu: int, ng: int, M: int, stride: int,
                  nominal, lower, rtol: float, atol: float, abstol: float, event_tol: float,
                  hermite):
-        self._lib = ctypes.CDLL(str(so))
-        f = self._lib.bo_scan
+        self._lib = lib = ctypes.CDLL(str(so))
         i, d, v = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
-        f.restype = i
-        f.argtypes = [i, i, i, i, v, v, d, v, i, d, i, v, v, d, d, d, d, i, v, i,
-                      v, v, v, v, v, v, v]
-        fp = self._lib.bo_piece
-        fp.restype = i
-        fp.argtypes = [i, i, i, v, v, d, d, v, i, i, v, d, d, d, d, v, v, v, v, v, v, v]
-        self._fp = fp
-        fc = self._lib.bo_candidate
-        fc.restype = i
-        fc.argtypes = [d, d, d, d, d, d, v, i]
-        self._fc = fc
-        self._f, self.M, self._dims = f, M, (nx, npar, nu, ng)
-        self._stride = stride
-        # inputs copied into and outputs read from these buffers (row i = column i of the
-        # CasADi column-major layout); their addresses are taken once (5 us each a call)
-        self._x0, self._p, self._U = np.empty(nx), np.empty(npar), np.empty((M + 1, nu))
-        self._X, self._G = np.empty((M, nx)), np.empty((M + 1, max(ng, 1)))
-        self._GD, self._N = np.empty_like(self._G), np.empty_like(self._G)
-        self._err, self._low = np.empty(-(-M // stride)), np.empty(M)
+        lib.bo_new.restype = v
+        lib.bo_new.argtypes = [i] * 6 + [v] * 3 + [i] + [d] * 4 + [v] * 17
+        lib.bo_free.argtypes = [v]
+        lib.bo_scan.restype = i
+        lib.bo_scan.argtypes = [v, d, i, d, i, v]
+        lib.bo_piece.argtypes = [v, d, d, i, i]
+        lib.bo_guard_values.argtypes = [v, d]
+        lib.bo_candidate.restype = i
+        lib.bo_candidate.argtypes = [d] * 6 + [v, i]
+        self.M, self._ng, self._stride = M, ng, stride
+        g1 = max(ng, 1)
+        # row i of a 2-D buffer = column i of the CasADi (column-major) layout
+        b = self._b = {
+            "nominal": np.ascontiguousarray(nominal, float),
+            "lower": np.ascontiguousarray(lower, float),
+            "herm": np.ascontiguousarray(hermite, float),
+            "x0": np.empty(nx), "p": np.empty(npar), "U": np.empty((M + 1, nu)),
+            "u": np.empty(nu), "X": np.empty((M, nx)), "G": np.empty((M + 1, g1)),
+            "GD": np.empty((M + 1, g1)), "N": np.empty((M + 1, g1)),
+            "err": np.empty(-(-M // stride)), "low": np.empty(M),
+            "xf": np.empty(nx), "xfine": np.empty(nx), "perr": np.zeros((1, 1)),
+            "g": np.empty(g1), "gd": np.empty(g1), "noise": np.empty(g1), "tol": np.empty(g1)}
+        a = lambda *names: [b[k].ctypes.data for k in names]
+        self._ctx = lib.bo_new(nx, npar, nu, ng, M, stride, *a("nominal", "lower", "herm"),
+                               len(b["herm"]), rtol, atol, abstol, event_tol,
+                               *a("x0", "p", "U", "u", "X", "G", "GD", "N", "err", "low",
+                                  "xf", "xfine", "perr", "g", "gd", "noise", "tol"))
+        if not self._ctx:
+            raise MemoryError("bo_new: out of memory")
         self._stop = ctypes.c_int(0)
-        self._keep = [np.ascontiguousarray(nominal, float), np.ascontiguousarray(lower, float),
-                      np.ascontiguousarray(hermite, float)]
-        nom, low, herm = (a.ctypes.data for a in self._keep)
-        self._u = np.empty(nu)
-        self._piece = {k: np.empty(nx) for k in ("xf", "xfine")}
-        self._piece.update({"err": np.zeros((1, 1)),
-                            **{k: np.empty(max(ng, 1)) for k in ("g", "gdot", "n", "tol")}})
-        pc = self._piece
-        self._pargs = ((nx, npar, ng, self._x0.ctypes.data, self._p.ctypes.data),
-                       (self._u.ctypes.data,),
-                       (nom, rtol, atol, abstol, event_tol,
-                        *[pc[k].ctypes.data for k in ("xf", "xfine", "err", "g", "gdot", "n",
-                                                      "tol")]))
-        self._args = (
-            (nx, npar, nu, ng, self._x0.ctypes.data, self._p.ctypes.data),
-            (self._U.ctypes.data,),
-            (nom, low, rtol, atol, abstol, event_tol, stride, herm, len(hermite),
-             *[a.ctypes.data for a in (self._X, self._G, self._GD, self._N, self._err,
-                                       self._low)], ctypes.addressof(self._stop)))
+        self._stop_ptr = ctypes.addressof(self._stop)
+
+    def __del__(self):
+        ctx, self._ctx = getattr(self, "_ctx", None), None
+        if ctx:
+            self._lib.bo_free(ctx)
 
     def __call__(self, x0, p, t0: float, U, M: int, dt: float, nsub: int):
         """Up to M intervals of dt from (t0, x0 scaled), U (M + 1, nu) the inputs at the
@@ -208,37 +209,41 @@ class CompiledScan:
         last interval, 2: a non-finite state there, 0: neither)."""
         if M > self.M:
             raise ValueError(f"bo_scan: {M} intervals; the buffers hold {self.M}")
-        self._x0[:], self._p[:], self._U[: M + 1] = x0, p, U
-        a, b, c = self._args
-        n = self._f(*a, t0, *b, M, dt, nsub, *c)
-        if n == 0:
-            raise MemoryError("bo_scan: out of memory")
-        ng = self._dims[3]
-        out = {"xf": self._X[:n].T.copy(), "g": self._G[: n + 1, :ng].T.copy(),
-               "gdot": self._GD[: n + 1, :ng].T.copy(), "n": self._N[: n + 1, :ng].T.copy(),
-               "err": self._err[None, : -(-n // self._stride)].copy(),
-               "low": self._low[None, :n].copy()}
+        b, ng = self._b, self._ng
+        b["x0"][:], b["p"][:], b["U"][: M + 1] = x0, p, U
+        n = self._lib.bo_scan(self._ctx, t0, M, dt, nsub, self._stop_ptr)
+        out = {"xf": b["X"][:n].T.copy(), "g": b["G"][: n + 1, :ng].T.copy(),
+               "gdot": b["GD"][: n + 1, :ng].T.copy(), "n": b["N"][: n + 1, :ng].T.copy(),
+               "err": b["err"][None, : -(-n // self._stride)].copy(),
+               "low": b["low"][None, :n].copy()}
         return out, self._stop.value
-
-    def candidate(self, a: float, da: float, b: float, db: float, h: float,
-                  tol: float) -> bool:
-        """The chunk's candidate test of one guard over one interval (for the tests)."""
-        herm = self._keep[2]
-        return bool(self._fc(a, da, b, db, h, tol, herm.ctypes.data, len(herm)))
 
     def piece(self, x0, p, t0: float, h: float, u, nsub: int, check: bool) -> dict:
         """One piece of h from (t0, x0 scaled) with u held: {xf, xfine, err (1, 1), g,
         gdot, n} as `_RK4Fns.piece` gives them (xfine and err with `check`) and tol, the
         guards' tolerances (`_Run.gtol`); copies."""
-        self._x0[:], self._p[:], self._u[:] = x0, p, u
-        a, b, c = self._pargs
-        if not self._fp(*a, t0, h, *b, nsub, int(check), *c):
-            raise MemoryError("bo_piece: out of memory")
-        ng, pc = self._dims[3], self._piece
-        out = {"xf": pc["xf"].copy(), **{k: pc[k][:ng].copy() for k in ("g", "gdot", "n", "tol")}}
+        b, ng = self._b, self._ng
+        b["x0"][:], b["p"][:], b["u"][:] = x0, p, u
+        self._lib.bo_piece(self._ctx, t0, h, nsub, int(check))
+        out = {"xf": b["xf"].copy(), "g": b["g"][:ng].copy(), "gdot": b["gd"][:ng].copy(),
+               "n": b["noise"][:ng].copy(), "tol": b["tol"][:ng].copy()}
         if check:
-            out.update(xfine=pc["xfine"].copy(), err=pc["err"].copy())
+            out.update(xfine=b["xfine"].copy(), err=b["perr"].copy())
         return out
+
+    def guards(self, t: float, x, p, u):
+        """The guards, their time derivatives and tolerances (`_Run.gtol`) at (t, x
+        unscaled): the event loop's `guards`; copies."""
+        b, ng = self._b, self._ng
+        b["x0"][:], b["p"][:], b["u"][:] = x, p, u
+        self._lib.bo_guard_values(self._ctx, t)
+        return b["g"][:ng].copy(), b["gd"][:ng].copy(), b["tol"][:ng].copy()
+
+    def candidate(self, a: float, da: float, b: float, db: float, h: float,
+                  tol: float) -> bool:
+        """The chunk's candidate test of one guard over one interval (for the tests)."""
+        herm = self._b["herm"]
+        return bool(self._lib.bo_candidate(a, da, b, db, h, tol, herm.ctypes.data, len(herm)))
 
 
 # ---- compilation -----------------------------------------------------------------------------

@@ -141,6 +141,8 @@ class SimResult:
 class _ModeFns:
     """Compiled functions of one mode, built on first use."""
 
+    cscan = None        # the chunk and piece in C (RK4, compiled: fixed_step.CompiledScan)
+
     def __init__(self, hi: "HybridIntegrator", mode: tuple):
         s, self.hi = hi.system, hi
         self.mm = mm = s.mode_model(mode)
@@ -913,9 +915,12 @@ class _Run:
             if m[0] is fn and m[2] is x and m[1] == t and \
                     (m[3] is ua or np.array_equal(m[3], ua)):
                 return m[4]
-        r = self.hi.call(fn.g, **self._args(t, x, ua))
-        gd = r["gdot"].ravel()
-        out = r["g"].ravel(), gd, self.gtol(r["n"].ravel(), gd)
+        if fn.cscan is not None:
+            out = fn.cscan.guards(t, x, self.p, ua)
+        else:
+            r = self.hi.call(fn.g, **self._args(t, x, ua))
+            gd = r["gdot"].ravel()
+            out = r["g"].ravel(), gd, self.gtol(r["n"].ravel(), gd)
         self._remember(fn, t, x, ua, out)
         return out
 

@@ -1,6 +1,10 @@
-/* The RK4 chunk of the fast path, compiled with a mode's generated functions (appended to
-   their CasADi CodeGenerator source: bo_step, one RK4 step, and bo_g, the guards with
-   their time derivatives and noise levels; see barrel_ocp/core/hybrid.py, _RK4Fns.scan).
+/* The RK4 chunk and piece of the fast path, compiled with a mode's generated functions
+   (appended to their CasADi CodeGenerator source: bo_step, one RK4 step on the scaled
+   states, and bo_g, the guards with their time derivatives and noise levels; see
+   barrel_ocp/core/fixed_step.py, CompiledScan, and hybrid.py, _Run.go).
+
+   bo_new takes the sizes, the run's constants and the caller's buffers once and returns
+   a context; the calls then take only what changes.
 
    bo_scan integrates up to M output intervals of dt from (t0, x0) with nsub RK4 steps
    each, and does on the way what the event loop asks of a chunk (`_RK4Fns.chunk_scan`
@@ -9,72 +13,116 @@
    the local-error estimate of its result (16/15 of the difference in the weighted RMS
    norm of the tolerances rtol, atol: 1 = at the tolerance); how many states are at or
    below their lower limit at each point. Unlike a CasADi map it stops after the first
-   interval that holds a candidate crossing (the rule of `_Run._candidates`: a sign
-   change from >= -tol to < 0, or a cubic Hermite interpolant that dips below zero between
-   positive ends; tol from the guards' noise levels at the chunk's first point) or a
-   state that is not finite: nothing is computed past an event.
+   interval that holds a candidate crossing (`bo_candidate`, the rule of
+   `_Run._candidates`; tol from the guards' noise levels at the chunk's first point) or a
+   state that is not finite: nothing is computed past an event. Returns the number of
+   intervals computed; *stop = 1 when the last one holds a candidate crossing, 2 when its
+   state is not finite, else 0. Layouts are column-major as CasADi's: U (nu, M + 1),
+   X (nx, M) scaled states, G, GD, N (ng, M + 1), err (ceil(M / stride)), low (M).
 
-   Returns the number of intervals computed (0 when out of memory); *stop = 1 when the
-   last one holds a candidate crossing, 2 when its state is not finite, else 0.
-   Layouts are column-major as CasADi's: U (nu, M + 1), X (nx, M) scaled states, G, GD,
-   N (ng, M + 1), err (ceil(M / stride)), low (M).
-
-   bo_piece: one interval between events, the same steps and checks. */
+   bo_piece: one interval of h between events, the same steps and checks, and the
+   guards' tolerances at its end (`_Run.gtol`). bo_guard_values: the guards and their
+   tolerances at (t, x unscaled). */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
 typedef struct {
+    int nx, np, nu, ng, M, stride, nherm;
+    const double *nominal, *lower, *herm;
+    double rtol, atol, abstol, event_tol;
+    /* the caller's buffers: inputs */
+    const double *x0, *p, *U, *u;
+    /* chunk outputs */
+    double *X, *G, *GD, *N, *err, *low;
+    /* piece outputs (xs: bo_guard_values's unscaled state) */
+    double *xf, *xfine, *perr, *g, *gd, *noise, *tol;
+    /* owned here */
     const casadi_real **arg;
     casadi_real **res;
     casadi_int *iw;
     casadi_real *w;
-} bo_work;
+    double *pp, *tmp;
+} bo_ctx;
 
-static int bo_work_new(bo_work *wk) {
+void bo_free(bo_ctx *c) {
+    if (!c) return;
+    free(c->arg); free(c->res); free(c->iw); free(c->w); free(c->pp); free(c->tmp);
+    free(c);
+}
+
+bo_ctx *bo_new(int nx, int np, int nu, int ng, int M, int stride, const double *nominal,
+               const double *lower, const double *herm, int nherm, double rtol, double atol,
+               double abstol, double event_tol, const double *x0, const double *p,
+               const double *U, const double *u, double *X, double *G, double *GD,
+               double *N, double *err, double *low, double *xf, double *xfine, double *perr,
+               double *g, double *gd, double *noise, double *tol) {
     casadi_int a1, r1, i1, w1, a2, r2, i2, w2;
+    bo_ctx *c = calloc(1, sizeof(bo_ctx));
+    if (!c) return 0;
+    c->nx = nx; c->np = np; c->nu = nu; c->ng = ng; c->M = M; c->stride = stride;
+    c->nominal = nominal; c->lower = lower; c->herm = herm; c->nherm = nherm;
+    c->rtol = rtol; c->atol = atol; c->abstol = abstol; c->event_tol = event_tol;
+    c->x0 = x0; c->p = p; c->U = U; c->u = u;
+    c->X = X; c->G = G; c->GD = GD; c->N = N; c->err = err; c->low = low;
+    c->xf = xf; c->xfine = xfine; c->perr = perr; c->g = g; c->gd = gd; c->noise = noise;
+    c->tol = tol;
     bo_step_work(&a1, &r1, &i1, &w1);
     bo_g_work(&a2, &r2, &i2, &w2);
     if (a2 > a1) a1 = a2;
     if (r2 > r1) r1 = r2;
     if (i2 > i1) i1 = i2;
     if (w2 > w1) w1 = w2;
-    wk->arg = calloc(a1 + 1, sizeof(*wk->arg));
-    wk->res = calloc(r1 + 1, sizeof(*wk->res));
-    wk->iw = calloc(i1 + 1, sizeof(*wk->iw));
-    wk->w = calloc(w1 + 1, sizeof(*wk->w));
-    return wk->arg && wk->res && wk->iw && wk->w;
+    c->arg = calloc(a1 + 4, sizeof(*c->arg));
+    c->res = calloc(r1 + 3, sizeof(*c->res));
+    c->iw = calloc(i1 + 1, sizeof(*c->iw));
+    c->w = calloc(w1 + 1, sizeof(*c->w));
+    c->pp = calloc(np + 2, sizeof(double));
+    c->tmp = calloc(4 * nx + ng + 1, sizeof(double));
+    if (!c->arg || !c->res || !c->iw || !c->w || !c->pp || !c->tmp) {
+        bo_free(c);
+        return 0;
+    }
+    return c;
 }
 
-static void bo_work_free(bo_work *wk) {
-    free(wk->arg); free(wk->res); free(wk->iw); free(wk->w);
-}
-
-/* n RK4 steps of h / n from t (the pp buffer holds p; its last two entries are set) */
-static void bo_steps(bo_work *wk, int n, double t, double h, const double *x0, double *pp,
-                     int np, const double *u, double *xf, double *tmp, int nx) {
-    double hh = h / n;
+/* n RK4 steps of h / n from (t, x0) to xf (scaled states; u held) */
+static void bo_steps(bo_ctx *c, int n, double t, double h, const double *x0,
+                     const double *u, double *xf) {
+    double hh = h / n, *tmp = c->tmp;
     int i;
-    memcpy(tmp, x0, sizeof(double) * nx);
+    memcpy(c->pp, c->p, sizeof(double) * c->np);
+    memcpy(tmp, x0, sizeof(double) * c->nx);
     for (i = 0; i < n; i++) {
-        pp[np] = t + i * hh;
-        pp[np + 1] = hh;
-        wk->arg[0] = tmp; wk->arg[1] = pp; wk->arg[2] = u;
-        wk->res[0] = xf;
-        bo_step(wk->arg, wk->res, wk->iw, wk->w, 0);
-        if (i + 1 < n) memcpy(tmp, xf, sizeof(double) * nx);
+        c->pp[c->np] = t + i * hh;
+        c->pp[c->np + 1] = hh;
+        c->arg[0] = tmp; c->arg[1] = c->pp; c->arg[2] = u;
+        c->res[0] = xf;
+        bo_step(c->arg, c->res, c->iw, c->w, 0);
+        if (i + 1 < n) memcpy(tmp, xf, sizeof(double) * c->nx);
     }
 }
 
-/* the guards at (t, x scaled) */
-static void bo_guards(bo_work *wk, double t, const double *xs, const double *nominal,
-                      const double *p, const double *u, double *g, double *gd, double *noise,
-                      double *xu, int nx) {
+/* the guards, rates and noise levels at (t, x unscaled) */
+static void bo_guards_u(bo_ctx *c, double t, const double *xu, const double *u, double *g,
+                        double *gd, double *noise) {
+    c->arg[0] = &t; c->arg[1] = xu; c->arg[2] = c->p; c->arg[3] = u;
+    c->res[0] = g; c->res[1] = gd; c->res[2] = noise;
+    bo_g(c->arg, c->res, c->iw, c->w, 0);
+}
+
+/* the same at (t, x scaled) */
+static void bo_guards(bo_ctx *c, double t, const double *xs, const double *u, double *g,
+                      double *gd, double *noise) {
+    double *xu = c->tmp + 2 * c->nx;
     int i;
-    for (i = 0; i < nx; i++) xu[i] = xs[i] * nominal[i];
-    wk->arg[0] = &t; wk->arg[1] = xu; wk->arg[2] = p; wk->arg[3] = u;
-    wk->res[0] = g; wk->res[1] = gd; wk->res[2] = noise;
-    bo_g(wk->arg, wk->res, wk->iw, wk->w, 0);
+    for (i = 0; i < c->nx; i++) xu[i] = xs[i] * c->nominal[i];
+    bo_guards_u(c, t, xu, u, g, gd, noise);
+}
+
+static void bo_tolerances(bo_ctx *c, const double *noise, const double *gd, double *tol) {
+    int j;
+    for (j = 0; j < c->ng; j++) tol[j] = c->abstol * noise[j] + 4 * c->event_tol * fabs(gd[j]);
 }
 
 /* The candidate test of one guard over an interval of h (`_Run._candidates`): values a, b
@@ -93,91 +141,66 @@ int bo_candidate(double a, double da, double b, double db, double h, double tol,
 }
 
 /* the local-error estimate of the result xb from the half steps' fine (scaled states) */
-static double bo_error(const double *xb, const double *fine, double rtol, double atol,
-                       int nx) {
+static double bo_error(bo_ctx *c, const double *xb, const double *fine) {
     double s = 0;
     int j;
-    for (j = 0; j < nx; j++) {
-        double d = (xb[j] - fine[j]) * (16.0 / 15.0) / (rtol * fabs(fine[j]) + atol);
+    for (j = 0; j < c->nx; j++) {
+        double d = (xb[j] - fine[j]) * (16.0 / 15.0) / (c->rtol * fabs(fine[j]) + c->atol);
         s += d * d;
     }
-    return sqrt(s / nx);
+    return sqrt(s / c->nx);
 }
 
-/* One piece between events (`_RK4Fns.piece`): nsub RK4 steps over h from (t0, x0 scaled)
-   to xf; with check, also xfine (2 nsub steps) and err, xf's local-error estimate; the
-   guards, their rates, noise levels and tolerances (`_Run.gtol`) at (t0 + h, xf).
-   Returns 0 when out of memory. */
-int bo_piece(int nx, int np, int ng, const double *x0, const double *p, double t0, double h,
-             const double *u, int nsub, int check, const double *nominal, double rtol,
-             double atol, double abstol, double event_tol, double *xf, double *xfine,
-             double *err, double *g, double *gd, double *noise, double *tol) {
-    bo_work wk;
-    double *pp = malloc(sizeof(double) * (np + 2)), *tmp = malloc(sizeof(double) * 2 * nx);
-    int j;
-    if (!pp || !tmp || !bo_work_new(&wk)) {
-        free(pp); free(tmp);
-        return 0;
-    }
-    memcpy(pp, p, sizeof(double) * np);
-    bo_steps(&wk, nsub, t0, h, x0, pp, np, u, xf, tmp, nx);
+void bo_piece(bo_ctx *c, double t0, double h, int nsub, int check) {
+    bo_steps(c, nsub, t0, h, c->x0, c->u, c->xf);
     if (check) {
-        bo_steps(&wk, 2 * nsub, t0, h, x0, pp, np, u, xfine, tmp, nx);
-        *err = bo_error(xf, xfine, rtol, atol, nx);
+        bo_steps(c, 2 * nsub, t0, h, c->x0, c->u, c->xfine);
+        *c->perr = bo_error(c, c->xf, c->xfine);
     }
-    if (ng) bo_guards(&wk, t0 + h, xf, nominal, p, u, g, gd, noise, tmp + nx, nx);
-    for (j = 0; j < ng; j++) tol[j] = abstol * noise[j] + 4 * event_tol * fabs(gd[j]);
-    bo_work_free(&wk);
-    free(pp); free(tmp);
-    return 1;
+    if (c->ng) {
+        bo_guards(c, t0 + h, c->xf, c->u, c->g, c->gd, c->noise);
+        bo_tolerances(c, c->noise, c->gd, c->tol);
+    }
 }
 
-int bo_scan(int nx, int np, int nu, int ng, const double *x0, const double *p, double t0,
-            const double *U, int M, double dt, int nsub, const double *nominal,
-            const double *lower, double rtol, double atol, double abstol, double event_tol,
-            int stride, const double *herm, int nherm, double *X, double *G, double *GD,
-            double *N, double *err, double *low, int *stop) {
-    bo_work wk;
-    double *pp, *tmp, *xu, *fine, *tol;
-    int i, j, n = 0;
+void bo_guard_values(bo_ctx *c, double t) {
+    if (!c->ng) return;
+    bo_guards_u(c, t, c->x0, c->u, c->g, c->gd, c->noise);
+    bo_tolerances(c, c->noise, c->gd, c->tol);
+}
+
+int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int *stop) {
+    int nx = c->nx, ng = c->ng, nu = c->nu, i, j, n = 0;
+    double *fine = c->tmp + 3 * nx, *tol = c->tmp + 4 * nx;
     *stop = 0;
-    pp = malloc(sizeof(double) * (np + 2));
-    tmp = malloc(sizeof(double) * (3 * nx + ng + 1));
-    if (!pp || !tmp || !bo_work_new(&wk)) {
-        free(pp); free(tmp);
-        return 0;
-    }
-    memcpy(pp, p, sizeof(double) * np);
-    xu = tmp + nx; fine = xu + nx; tol = fine + nx;
-    bo_guards(&wk, t0, x0, nominal, p, U, G, GD, N, xu, nx);
-    for (j = 0; j < ng; j++) tol[j] = abstol * N[j] + 4 * event_tol * fabs(GD[j]);
+    if (M > c->M) M = c->M;
+    bo_guards(c, t0, c->x0, c->U, c->G, c->GD, c->N);
+    bo_tolerances(c, c->N, c->GD, tol);
     for (i = 0; i < M; i++) {
-        const double *xa = i ? X + (size_t)(i - 1) * nx : x0, *u = U + (size_t)i * nu;
-        double *xb = X + (size_t)i * nx, t = t0 + dt * i, lowc = 0;
+        const double *xa = i ? c->X + (size_t)(i - 1) * nx : c->x0, *u = c->U + (size_t)i * nu;
+        double *xb = c->X + (size_t)i * nx, t = t0 + dt * i, lowc = 0;
         int bad = 0;
-        bo_steps(&wk, nsub, t, dt, xa, pp, np, u, xb, tmp, nx);
+        bo_steps(c, nsub, t, dt, xa, u, xb);
         n = i + 1;
         for (j = 0; j < nx; j++) {
             if (!isfinite(xb[j])) bad = 1;
-            if (xb[j] * nominal[j] <= lower[j]) lowc += 1;
+            if (xb[j] * c->nominal[j] <= c->lower[j]) lowc += 1;
         }
-        low[i] = lowc;
-        if (i % stride == 0) {     /* the error sample: the half steps */
-            bo_steps(&wk, 2 * nsub, t, dt, xa, pp, np, u, fine, tmp, nx);
-            err[i / stride] = bo_error(xb, fine, rtol, atol, nx);
+        c->low[i] = lowc;
+        if (i % c->stride == 0) {     /* the error sample: the half steps */
+            bo_steps(c, 2 * nsub, t, dt, xa, u, fine);
+            c->err[i / c->stride] = bo_error(c, xb, fine);
         }
         if (bad) { *stop = 2; break; }
-        bo_guards(&wk, t0 + dt * (i + 1), xb, nominal, p, U + (size_t)(i + 1) * nu,
-                  G + (size_t)(i + 1) * ng, GD + (size_t)(i + 1) * ng,
-                  N + (size_t)(i + 1) * ng, xu, nx);
+        bo_guards(c, t0 + dt * (i + 1), xb, c->U + (size_t)(i + 1) * nu,
+                  c->G + (size_t)(i + 1) * ng, c->GD + (size_t)(i + 1) * ng,
+                  c->N + (size_t)(i + 1) * ng);
         for (j = 0; j < ng; j++)
-            if (bo_candidate(G[(size_t)i * ng + j], GD[(size_t)i * ng + j],
-                             G[(size_t)(i + 1) * ng + j], GD[(size_t)(i + 1) * ng + j],
-                             dt, tol[j], herm, nherm))
+            if (bo_candidate(c->G[(size_t)i * ng + j], c->GD[(size_t)i * ng + j],
+                             c->G[(size_t)(i + 1) * ng + j], c->GD[(size_t)(i + 1) * ng + j],
+                             dt, tol[j], c->herm, c->nherm))
                 *stop = 1;
         if (*stop) break;
     }
-    bo_work_free(&wk);
-    free(pp); free(tmp);
     return n;
 }

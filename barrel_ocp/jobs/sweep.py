@@ -280,11 +280,12 @@ def load_spec(path) -> Spec:
 
 @functools.lru_cache(maxsize=1)
 def code_hash() -> str:
-    """A hash of the package's Python sources (this installation's code): a sweep's
-    results are resumed only by the code that computed them."""
+    """A hash of the package's Python and C sources (this installation's code: the fast
+    path's chunk is C, core/scan.c): a sweep's results are resumed only by the code that
+    computed them."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
+    for f in sorted([*root.rglob("*.py"), *root.rglob("*.c")]):
         h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes())
     return h.hexdigest()
 
