@@ -200,7 +200,10 @@ class CompiledScan:
     def __del__(self):
         ctx, self._ctx = getattr(self, "_ctx", None), None
         if ctx:
-            self._lib.bo_free(ctx)
+            try:
+                self._lib.bo_free(ctx)
+            except Exception:       # (at interpreter exit ctypes may be torn down first)
+                pass
 
     def __call__(self, x0, p, t0: float, U, M: int, dt: float, nsub: int):
         """Up to M intervals of dt from (t0, x0 scaled), U (M + 1, nu) the inputs at the
