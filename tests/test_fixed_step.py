@@ -328,3 +328,16 @@ def test_run_with_the_compiled_chunk_is_the_run_with_the_casadi_chunk(monkeypatc
 
 def hi_scale(res):
     return np.maximum(np.abs(res.x).max(axis=0), 1e-300)
+
+
+def test_build_time_counts_a_nested_build_once():
+    """A chunk's build builds its part, the guards' map and the half steps inside: the
+    time counted (build_s, which `simulate` subtracts from the run's wall time) is the
+    elapsed time, not the sum of the nested builds'."""
+    import time as _t
+    hi = HybridIntegrator(system(Decay()), 1e-3, integrator="rk4", compiled=False)
+    fn = hi.fns(hi.system.initial_mode, hi.default_nsub())
+    b0, t0 = hi.build_s, _t.perf_counter()
+    fn.chunk_scan(20, hi.dt)
+    elapsed = _t.perf_counter() - t0
+    assert 0 < hi.build_s - b0 <= elapsed

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import array
 import collections
+import contextlib
 import sys
 import time as _time
 from dataclasses import dataclass, field
@@ -189,9 +190,8 @@ class _ModeFns:
     def part(self):
         """The CVODES integrator over one stretch [t0, t0 + h] (x0, p = [p; t0; h], u)."""
         if self._part is None:
-            t0 = _time.perf_counter()
-            self._part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
-            self.hi.build_s += _time.perf_counter() - t0
+            with self.hi.building():
+                self._part = ca.integrator("part", "cvodes", self.dae_part, 0.0, [1.0], self.opts)
         return self._part
 
     def chunk(self, M, dt):
@@ -202,17 +202,15 @@ class _ModeFns:
             # inputs use IDAS for chunks (the short constant-input steps stay on CVODES).
             # Smooth inputs (a road's piecewise polynomial) have no jumps: CVODES.
             plugin = "idas" if self.hi.system.step_inputs.any() else "cvodes"
-            t0 = _time.perf_counter()
-            self._chunks[key] = ca.integrator("chunk", plugin, self.dae_chunk, 0.0,
-                                              [dt * (k + 1) for k in range(M)], self.opts)
-            self.hi.build_s += _time.perf_counter() - t0
+            with self.hi.building():
+                self._chunks[key] = ca.integrator("chunk", plugin, self.dae_chunk, 0.0,
+                                                  [dt * (k + 1) for k in range(M)], self.opts)
         return self._chunks[key]
 
     def gmap(self, n):
         if n not in self._gmaps:
-            t0 = _time.perf_counter()
-            self._gmaps[n] = self.g.map("gmap", "serial", n, [2], [])   # p not repeated
-            self.hi.build_s += _time.perf_counter() - t0
+            with self.hi.building():
+                self._gmaps[n] = self.g.map("gmap", "serial", n, [2], [])   # p not repeated
         return self._gmaps[n]
 
     def sens(self, which, ns, M=1, dt=1.0):
@@ -310,9 +308,8 @@ class _RK4Fns(_ModeFns):
     def steps(self, n):
         """The part with n RK4 steps per stretch (x0, p = [p; t0; h], u) -> xf."""
         if n not in self._parts:
-            t0 = _time.perf_counter()
-            self._parts[n] = self._n_steps(n, f"rk4_part{n}")
-            self.hi.build_s += _time.perf_counter() - t0
+            with self.hi.building():
+                self._parts[n] = self._n_steps(n, f"rk4_part{n}")
         return self._parts[n]
 
     @property
@@ -324,20 +321,19 @@ class _RK4Fns(_ModeFns):
         -> xf (scaled), g, gdot, n at (t0 + h, xf); with `check` also xfine (the half
         steps' result) and err, xf's local error estimate (`_Run._rk4_error`)."""
         if check not in self._pieces:
-            t_build = _time.perf_counter()
-            hi, part = self.hi, self.part
-            x0, pp = ca.MX.sym("x0", part.size1_in(0)), ca.MX.sym("p", self.npar + 2)
-            u = ca.MX.sym("u", part.size1_in(2))
-            xf = part(x0, pp, u)
-            out, names = [xf], ["xf"]
-            if check:
-                xh = self.fine(x0, pp, u)
-                out, names = [xf, xh, self._error(xf, xh)], ["xf", "xfine", "err"]
-            out += self.g(pp[self.npar] + pp[self.npar + 1], xf * ca.DM(hi.nominal),
-                          pp[: self.npar], u)
-            self._pieces[check] = ca.Function("piece", [x0, pp, u], out, ["x0", "p", "u"],
-                                              names + ["g", "gdot", "n"])
-            self.hi.build_s += _time.perf_counter() - t_build
+            with self.hi.building():
+                hi, part = self.hi, self.part
+                x0, pp = ca.MX.sym("x0", part.size1_in(0)), ca.MX.sym("p", self.npar + 2)
+                u = ca.MX.sym("u", part.size1_in(2))
+                xf = part(x0, pp, u)
+                out, names = [xf], ["xf"]
+                if check:
+                    xh = self.fine(x0, pp, u)
+                    out, names = [xf, xh, self._error(xf, xh)], ["xf", "xfine", "err"]
+                out += self.g(pp[self.npar] + pp[self.npar + 1], xf * ca.DM(hi.nominal),
+                              pp[: self.npar], u)
+                self._pieces[check] = ca.Function("piece", [x0, pp, u], out, ["x0", "p", "u"],
+                                                  names + ["g", "gdot", "n"])
         return self._pieces[check]
 
     @property
@@ -354,9 +350,8 @@ class _RK4Fns(_ModeFns):
     def chunk(self, M, dt):
         key = (M, dt)
         if key not in self._chunks:
-            t0 = _time.perf_counter()
-            self._chunks[key] = fixed_step.rk4_chunk(self.part, M, dt, self.npar)
-            self.hi.build_s += _time.perf_counter() - t0
+            with self.hi.building():
+                self._chunks[key] = fixed_step.rk4_chunk(self.part, M, dt, self.npar)
         return self._chunks[key]
 
     def chunk_scan(self, M, dt):
@@ -367,41 +362,39 @@ class _RK4Fns(_ModeFns):
         low (1, M): how many states are at or below their lower limit at each point."""
         key = ("scan", M, dt)
         if key not in self._chunks:
-            t_build = _time.perf_counter()
-            hi, npar = self.hi, self.npar
-            x0, pp = ca.MX.sym("x0", hi.nx + hi.nq), ca.MX.sym("p", npar + 1)
-            U = ca.MX.sym("u", self.part.size1_in(2), M + 1)
-            xf = self.chunk(M, dt)(x0, pp, U[:, :M])
-            XX = ca.horzcat(x0, xf)
-            T = pp[npar] + ca.DM(dt * np.arange(M + 1)).T
-            out = list(self.gmap(M + 1)(T, XX * ca.repmat(ca.DM(hi.nominal), 1, M + 1),
-                                        pp[:npar], U))
-            i = list(range(0, M, hi.err_stride))
-            xh = self.fine_map(len(i))(XX[:, i], ca.vertcat(pp[:npar], dt), T[:, i], U[:, i])
-            err = self._error(XX[:, [j + 1 for j in i]], xh)
-            lo = np.nonzero(np.isfinite(hi.lower))[0].tolist()    # states with a limit
-            low = ca.sum1(ca.le(xf[lo, :] * ca.repmat(ca.DM(hi.nominal[lo]), 1, M),
-                                ca.repmat(ca.DM(hi.lower[lo]), 1, M))) if lo else \
-                ca.DM.zeros(1, M)
-            self._chunks[key] = ca.Function("chunk_scan", [x0, pp, U], [xf, *out, err, low],
-                                            ["x0", "p", "u"],
-                                            ["xf", "g", "gdot", "n", "err", "low"])
-            self.hi.build_s += _time.perf_counter() - t_build
+            with self.hi.building():
+                hi, npar = self.hi, self.npar
+                x0, pp = ca.MX.sym("x0", hi.nx + hi.nq), ca.MX.sym("p", npar + 1)
+                U = ca.MX.sym("u", self.part.size1_in(2), M + 1)
+                xf = self.chunk(M, dt)(x0, pp, U[:, :M])
+                XX = ca.horzcat(x0, xf)
+                T = pp[npar] + ca.DM(dt * np.arange(M + 1)).T
+                out = list(self.gmap(M + 1)(T, XX * ca.repmat(ca.DM(hi.nominal), 1, M + 1),
+                                            pp[:npar], U))
+                i = list(range(0, M, hi.err_stride))
+                xh = self.fine_map(len(i))(XX[:, i], ca.vertcat(pp[:npar], dt), T[:, i], U[:, i])
+                err = self._error(XX[:, [j + 1 for j in i]], xh)
+                lo = np.nonzero(np.isfinite(hi.lower))[0].tolist()    # states with a limit
+                low = ca.sum1(ca.le(xf[lo, :] * ca.repmat(ca.DM(hi.nominal[lo]), 1, M),
+                                    ca.repmat(ca.DM(hi.lower[lo]), 1, M))) if lo else \
+                    ca.DM.zeros(1, M)
+                self._chunks[key] = ca.Function("chunk_scan", [x0, pp, U], [xf, *out, err, low],
+                                                ["x0", "p", "u"],
+                                                ["xf", "g", "gdot", "n", "err", "low"])
         return self._chunks[key]
 
     def fine_map(self, m):
         """(x0 (nx, m), p = [p; h], t0 (1, m), u (nu, m)) -> xf (nx, m): the 2 nsub-step
         part from m points over h each."""
         if m not in self._fines:
-            t_build = _time.perf_counter()
-            fine = self.fine
-            x0 = ca.MX.sym("x0", fine.size1_in(0), m)
-            pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
-            u = ca.MX.sym("u", fine.size1_in(2), m)
-            P = ca.vertcat(ca.repmat(pp[: self.npar], 1, m), t0, ca.repmat(pp[self.npar], 1, m))
-            self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u], [fine.map(m)(x0, P, u)],
-                                         ["x0", "p", "t0", "u"], ["xf"])
-            self.hi.build_s += _time.perf_counter() - t_build
+            with self.hi.building():
+                fine = self.fine
+                x0 = ca.MX.sym("x0", fine.size1_in(0), m)
+                pp, t0 = ca.MX.sym("p", self.npar + 1), ca.MX.sym("t0", 1, m)
+                u = ca.MX.sym("u", fine.size1_in(2), m)
+                P = ca.vertcat(ca.repmat(pp[: self.npar], 1, m), t0, ca.repmat(pp[self.npar], 1, m))
+                self._fines[m] = ca.Function("fine_map", [x0, pp, t0, u], [fine.map(m)(x0, P, u)],
+                                             ["x0", "p", "t0", "u"], ["xf"])
         return self._fines[m]
 
     def sens(self, *a, **k):
@@ -515,6 +508,7 @@ class HybridIntegrator:
         self.err_stride = 10        # every 10th interval of a chunk gets an error estimate
         self.build_stats: dict = {}
         self.build_s = 0.0          # seconds spent building mode functions, in all
+        self._build_depth = 0       # (`building`: nested builds are counted once)
         self.system, self.dt, self.chunk = system, float(dt), int(chunk)
         quads = {k: (v if isinstance(v, tuple) else (v, 1.0)) for k, v in (quadratures or {}).items()}
         if not system.state_names and not quads:
@@ -538,13 +532,25 @@ class HybridIntegrator:
         self._values: dict = {}
         self._buffered: dict = {}
 
+    @contextlib.contextmanager
+    def building(self):
+        """Time what is built inside into build_s; a build inside another (a chunk that
+        builds its part) is the outer one's time, counted once."""
+        self._build_depth += 1
+        t0 = _time.perf_counter()
+        try:
+            yield
+        finally:
+            self._build_depth -= 1
+            if not self._build_depth:
+                self.build_s += _time.perf_counter() - t0
+
     def call(self, F: ca.Function, **kw) -> dict:
         """Evaluate F (an integrator) with numpy arguments; numpy results, by name."""
         key = id(F)
         if key not in self._buffered:       # F kept alive beside its buffer
-            t0 = _time.perf_counter()
-            self._buffered[key] = (F, _Buffered(F))
-            self.build_s += _time.perf_counter() - t0
+            with self.building():
+                self._buffered[key] = (F, _Buffered(F))
         return self._buffered[key][1](**kw)
 
     @staticmethod
@@ -557,10 +563,9 @@ class HybridIntegrator:
         """A mode's functions: CVODES (nsub None) or RK4 with nsub steps per interval."""
         key = (tuple(mode), nsub)
         if key not in self._fns:
-            t0 = _time.perf_counter()
-            self._fns[key] = _ModeFns(self, key[0]) if nsub is None else \
-                _RK4Fns(self, key[0], nsub)
-            self.build_s += _time.perf_counter() - t0
+            with self.building():
+                self._fns[key] = _ModeFns(self, key[0]) if nsub is None else \
+                    _RK4Fns(self, key[0], nsub)
         return self._fns[key]
 
     def default_nsub(self, h_limit=float("inf")) -> int:
