@@ -85,6 +85,7 @@ class System:
                             + [n for n in self.algebraic_names if n not in self.alias]
                             + sorted(self.alias) + self._output_names())
         self._modes: dict[tuple, ModeModel] = {}
+        self._mode_names: dict[tuple, str] = {}
 
     # ---- structure -------------------------------------------------------------------
     def _output_names(self):
@@ -228,7 +229,13 @@ class System:
 
     # ---- modes -----------------------------------------------------------------------
     def mode_names(self, mode: tuple) -> str:
-        return ",".join(f"{f.path or f.name}={m}" for f, m in zip(self.hybrid, mode)) or "-"
+        """'frag.path=mode,...' (kept per mode: every event names two)."""
+        key = tuple(mode)
+        names = self._mode_names.get(key)
+        if names is None:
+            names = self._mode_names[key] = ",".join(
+                f"{f.path or f.name}={m}" for f, m in zip(self.hybrid, key)) or "-"
+        return names
 
     def all_modes(self):
         return list(itertools.product(*[f.modes for f in self.hybrid]))

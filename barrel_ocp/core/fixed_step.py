@@ -155,7 +155,8 @@ def scan_source() -> str:
 
 class CompiledScan:
     """scan.c of a mode's library on numpy arrays: the chunk (`__call__`), the piece
-    between events (`piece`) and the guards at a point (`guards`). The sizes, the run's
+    between events (`piece`), the guards at a point (`guards`) and the Jacobian
+    (`jacobian`). The sizes, the run's
     constants and the buffers are given to C once (`bo_new`); a call copies its inputs
     into the buffers and passes what changes (ctypes converts each argument: 5 us for an
     array's address, so none is passed per call). Chunks of up to M intervals."""
@@ -166,12 +167,13 @@ class CompiledScan:
         self._lib = lib = ctypes.CDLL(str(so))
         i, d, v = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
         lib.bo_new.restype = v
-        lib.bo_new.argtypes = [i] * 6 + [v] * 3 + [i] + [d] * 4 + [v] * 17
+        lib.bo_new.argtypes = [i] * 5 + [v] * 3 + [i] + [d] * 4 + [v] * 18
         lib.bo_free.argtypes = [v]
         lib.bo_scan.restype = i
-        lib.bo_scan.argtypes = [v, d, i, d, i, v]
+        lib.bo_scan.argtypes = [v, d, i, d, i, i, v]
         lib.bo_piece.argtypes = [v, d, d, i, i]
         lib.bo_guard_values.argtypes = [v, d]
+        lib.bo_jacobian.argtypes = [v, d]
         lib.bo_candidate.restype = i
         lib.bo_candidate.argtypes = [d] * 6 + [v, i]
         self.M, self._ng, self._stride = M, ng, stride
@@ -184,14 +186,15 @@ class CompiledScan:
             "x0": np.empty(nx), "p": np.empty(npar), "U": np.empty((M + 1, nu)),
             "u": np.empty(nu), "X": np.empty((M, nx)), "G": np.empty((M + 1, g1)),
             "GD": np.empty((M + 1, g1)), "N": np.empty((M + 1, g1)),
-            "err": np.empty(-(-M // stride)), "low": np.empty(M),
+            "err": np.empty(M), "low": np.empty(M),
             "xf": np.empty(nx), "xfine": np.empty(nx), "perr": np.zeros((1, 1)),
-            "g": np.empty(g1), "gd": np.empty(g1), "noise": np.empty(g1), "tol": np.empty(g1)}
+            "g": np.empty(g1), "gd": np.empty(g1), "noise": np.empty(g1), "tol": np.empty(g1),
+            "J": np.empty((nx, nx))}
         a = lambda *names: [b[k].ctypes.data for k in names]
-        self._ctx = lib.bo_new(nx, npar, nu, ng, M, stride, *a("nominal", "lower", "herm"),
+        self._ctx = lib.bo_new(nx, npar, nu, ng, M, *a("nominal", "lower", "herm"),
                                len(b["herm"]), rtol, atol, abstol, event_tol,
                                *a("x0", "p", "U", "u", "X", "G", "GD", "N", "err", "low",
-                                  "xf", "xfine", "perr", "g", "gd", "noise", "tol"))
+                                  "xf", "xfine", "perr", "g", "gd", "noise", "tol", "J"))
         if not self._ctx:
             raise MemoryError("bo_new: out of memory")
         self._stop = ctypes.c_int(0)
@@ -205,19 +208,22 @@ class CompiledScan:
             except Exception:       # (at interpreter exit ctypes may be torn down first)
                 pass
 
-    def __call__(self, x0, p, t0: float, U, M: int, dt: float, nsub: int):
+    def __call__(self, x0, p, t0: float, U, M: int, dt: float, nsub: int,
+                 stride: int | None = None):
         """Up to M intervals of dt from (t0, x0 scaled), U (M + 1, nu) the inputs at the
         points: ({xf (nx, n), g, gdot, n (ng, n + 1), err, low (1, ...)}: the chunk_scan
         outputs of the n intervals computed, copies), stop (1: a candidate crossing in the
-        last interval, 2: a non-finite state there, 0: neither)."""
+        last interval, 2: a non-finite state there, 0: neither). `stride`: every how
+        many intervals an error sample (default: the run's err_stride)."""
         if M > self.M:
             raise ValueError(f"bo_scan: {M} intervals; the buffers hold {self.M}")
         b, ng = self._b, self._ng
+        stride = stride or self._stride
         b["x0"][:], b["p"][:], b["U"][: M + 1] = x0, p, U
-        n = self._lib.bo_scan(self._ctx, t0, M, dt, nsub, self._stop_ptr)
+        n = self._lib.bo_scan(self._ctx, t0, M, dt, nsub, stride, self._stop_ptr)
         out = {"xf": b["X"][:n].T.copy(), "g": b["G"][: n + 1, :ng].T.copy(),
                "gdot": b["GD"][: n + 1, :ng].T.copy(), "n": b["N"][: n + 1, :ng].T.copy(),
-               "err": b["err"][None, : -(-n // self._stride)].copy(),
+               "err": b["err"][None, : -(-n // stride)].copy(),
                "low": b["low"][None, :n].copy()}
         return out, self._stop.value
 
@@ -241,6 +247,14 @@ class CompiledScan:
         b["x0"][:], b["p"][:], b["u"][:] = x, p, u
         self._lib.bo_guard_values(self._ctx, t)
         return b["g"][:ng].copy(), b["gd"][:ng].copy(), b["tol"][:ng].copy()
+
+    def jacobian(self, t: float, x, p, u) -> np.ndarray:
+        """The Jacobian of the right-hand side at (t, x unscaled) (the library's bo_jac,
+        the entry check's); a copy."""
+        b = self._b
+        b["x0"][:], b["p"][:], b["u"][:] = x, p, u
+        self._lib.bo_jacobian(self._ctx, t)
+        return b["J"].T.copy()          # (column-major in C)
 
     def candidate(self, a: float, da: float, b: float, db: float, h: float,
                   tol: float) -> bool:

@@ -588,7 +588,8 @@ class HybridIntegrator:
         given, a step that is stable for any eigenvalue directions returns the lower
         bound SAFE_RADIUS / max|lambda| instead of the exact limit."""
         fn = self.fns(mode, nsub or self.default_nsub())
-        J = self.call(fn.jac, t=t, x=x, p=p, u=u)["J"]
+        J = fn.cscan.jacobian(t, x, p, u) if fn.cscan is not None else \
+            self.call(fn.jac, t=t, x=x, p=p, u=u)["J"]
         # (LAPACK's dgeev itself: 70 us against numpy's eigvals 110-140 us on the axis's
         # 19 x 19, once per mode entry)
         wr, wi, _, _, info = lapack.dgeev(J, compute_vl=0, compute_vr=0)
@@ -1346,8 +1347,7 @@ class _Run:
         # such sample's stretch
         last = int(np.nonzero(~(err <= 1))[0][-1])
         XX = np.vstack([x[None, :], Xc]) / self.n
-        i = np.arange(0, min(n, (last + 1) * self.hi.err_stride))
-        err, fine = self._local_errors(fn, k, XX, i)
+        err, fine = self._local_errors(fn, k, XX, min(n, (last + 1) * self.hi.err_stride))
         bad = np.nonzero(err > 1)[0]
         ok = err[err <= 1]
         if len(ok):
@@ -1358,7 +1358,7 @@ class _Run:
         if err[j] / 16 <= 1:
             self.stats["rk4_half_step_intervals"] += 1
             self.stats["rk4_local_error"] = max(self.stats["rk4_local_error"], err[j] / 16)
-            return np.vstack([Xc[:j], fine[j] * self.n])
+            return np.vstack([Xc[:j], fine(j) * self.n])
         if not self.hi.fallback:
             raise RK4Refused(f"rk4: local error {err[j]:.3g} x the tolerances (rtol "
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) at t = "
@@ -1408,17 +1408,27 @@ class _Run:
                              f"t = {self.tg[k]:.6f} s with the step {self.hi.dt / self.nsub:.4g} s")
         return m
 
-    def _local_errors(self, fn, k, XX, i):
-        """The local-error estimates (`_estimate`) of intervals k + i (XX: the scaled
-        states at grid points k, k+1, ...) and the half steps' scaled results."""
-        r = self.hi.call(fn.fine_map(len(i)), x0=XX[i].T,
-                         p=np.concatenate([self.p, [self.hi.dt]]),
+    def _local_errors(self, fn, k, XX, m):
+        """The local-error estimates (`_estimate`) of the m intervals from grid point k
+        (XX: the scaled states at grid points k, k+1, ...), and j -> the half steps'
+        scaled result of interval k + j. Compiled: the C chunk again from point k with an
+        estimate on every interval (the chunk's intervals, so no candidate stops it)."""
+        self.stats["rk4_error_samples"] += m
+        if fn.cscan is not None and not self.step_u.any():
+            r, _ = fn.cscan(XX[0], self.p, self.tg[k], self._inputs(k, m + 1), m, self.hi.dt,
+                            fn.nsub, stride=1)
+            if r["xf"].shape[1] == m:
+                err = r["err"][0]
+                err[~np.isfinite(err)] = np.inf
+                return err, lambda j: fn.cscan.piece(XX[j], self.p, self.tg[k + j], self.hi.dt,
+                                                     self.u[k + j], fn.nsub, True)["xfine"]
+        i = np.arange(m)
+        r = self.hi.call(fn.fine_map(m), x0=XX[i].T, p=np.concatenate([self.p, [self.hi.dt]]),
                          t0=self.tg[k + i][None, :], u=self.u[k + i].T)
         fine = r["xf"].T
         err = self._rk4_error(XX[i + 1], fine)
         err[~np.isfinite(err)] = np.inf
-        self.stats["rk4_error_samples"] += len(i)
-        return err, fine
+        return err, lambda j: fine[j]
 
     def _rk4_error(self, coarse, fine):
         """Local error of RK4 results `coarse` from the half steps' `fine` (scaled states,

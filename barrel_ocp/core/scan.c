@@ -18,25 +18,27 @@
    state that is not finite: nothing is computed past an event. Returns the number of
    intervals computed; *stop = 1 when the last one holds a candidate crossing, 2 when its
    state is not finite, else 0. Layouts are column-major as CasADi's: U (nu, M + 1),
-   X (nx, M) scaled states, G, GD, N (ng, M + 1), err (ceil(M / stride)), low (M).
+   X (nx, M) scaled states, G, GD, N (ng, M + 1), err (ceil(M / stride), room for M),
+   low (M).
 
    bo_piece: one interval of h between events, the same steps and checks, and the
    guards' tolerances at its end (`_Run.gtol`). bo_guard_values: the guards and their
-   tolerances at (t, x unscaled). */
+   tolerances at (t, x unscaled); bo_jacobian: the Jacobian of the right-hand side there
+   (bo_jac, the entry check's). */
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
 typedef struct {
-    int nx, np, nu, ng, M, stride, nherm;
+    int nx, np, nu, ng, M, nherm;
     const double *nominal, *lower, *herm;
     double rtol, atol, abstol, event_tol;
     /* the caller's buffers: inputs */
     const double *x0, *p, *U, *u;
     /* chunk outputs */
     double *X, *G, *GD, *N, *err, *low;
-    /* piece outputs (xs: bo_guard_values's unscaled state) */
-    double *xf, *xfine, *perr, *g, *gd, *noise, *tol;
+    /* piece outputs; J: bo_jacobian's (nx, nx) */
+    double *xf, *xfine, *perr, *g, *gd, *noise, *tol, *J;
     /* owned here */
     const casadi_real **arg;
     casadi_real **res;
@@ -51,28 +53,33 @@ void bo_free(bo_ctx *c) {
     free(c);
 }
 
-bo_ctx *bo_new(int nx, int np, int nu, int ng, int M, int stride, const double *nominal,
+bo_ctx *bo_new(int nx, int np, int nu, int ng, int M, const double *nominal,
                const double *lower, const double *herm, int nherm, double rtol, double atol,
                double abstol, double event_tol, const double *x0, const double *p,
                const double *U, const double *u, double *X, double *G, double *GD,
                double *N, double *err, double *low, double *xf, double *xfine, double *perr,
-               double *g, double *gd, double *noise, double *tol) {
-    casadi_int a1, r1, i1, w1, a2, r2, i2, w2;
+               double *g, double *gd, double *noise, double *tol, double *J) {
+    casadi_int a1, r1, i1, w1, a2, r2, i2, w2, a3, r3, i3, w3;
     bo_ctx *c = calloc(1, sizeof(bo_ctx));
     if (!c) return 0;
-    c->nx = nx; c->np = np; c->nu = nu; c->ng = ng; c->M = M; c->stride = stride;
+    c->nx = nx; c->np = np; c->nu = nu; c->ng = ng; c->M = M;
     c->nominal = nominal; c->lower = lower; c->herm = herm; c->nherm = nherm;
     c->rtol = rtol; c->atol = atol; c->abstol = abstol; c->event_tol = event_tol;
     c->x0 = x0; c->p = p; c->U = U; c->u = u;
     c->X = X; c->G = G; c->GD = GD; c->N = N; c->err = err; c->low = low;
     c->xf = xf; c->xfine = xfine; c->perr = perr; c->g = g; c->gd = gd; c->noise = noise;
-    c->tol = tol;
+    c->tol = tol; c->J = J;
     bo_step_work(&a1, &r1, &i1, &w1);
     bo_g_work(&a2, &r2, &i2, &w2);
+    bo_jac_work(&a3, &r3, &i3, &w3);
     if (a2 > a1) a1 = a2;
     if (r2 > r1) r1 = r2;
     if (i2 > i1) i1 = i2;
     if (w2 > w1) w1 = w2;
+    if (a3 > a1) a1 = a3;
+    if (r3 > r1) r1 = r3;
+    if (i3 > i1) i1 = i3;
+    if (w3 > w1) w1 = w3;
     c->arg = calloc(a1 + 4, sizeof(*c->arg));
     c->res = calloc(r1 + 3, sizeof(*c->res));
     c->iw = calloc(i1 + 1, sizeof(*c->iw));
@@ -163,13 +170,20 @@ void bo_piece(bo_ctx *c, double t0, double h, int nsub, int check) {
     }
 }
 
+/* the Jacobian of the right-hand side at (t, x unscaled in x0, u): J, column-major */
+void bo_jacobian(bo_ctx *c, double t) {
+    c->arg[0] = &t; c->arg[1] = c->x0; c->arg[2] = c->p; c->arg[3] = c->u;
+    c->res[0] = c->J;
+    bo_jac(c->arg, c->res, c->iw, c->w, 0);
+}
+
 void bo_guard_values(bo_ctx *c, double t) {
     if (!c->ng) return;
     bo_guards_u(c, t, c->x0, c->u, c->g, c->gd, c->noise);
     bo_tolerances(c, c->noise, c->gd, c->tol);
 }
 
-int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int *stop) {
+int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int stride, int *stop) {
     int nx = c->nx, ng = c->ng, nu = c->nu, i, j, n = 0;
     double *fine = c->tmp + 3 * nx, *tol = c->tmp + 4 * nx;
     *stop = 0;
@@ -187,9 +201,9 @@ int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int *stop) {
             if (xb[j] * c->nominal[j] <= c->lower[j]) lowc += 1;
         }
         c->low[i] = lowc;
-        if (i % c->stride == 0) {     /* the error sample: the half steps */
+        if (i % stride == 0) {     /* the error sample: the half steps */
             bo_steps(c, 2 * nsub, t, dt, xa, u, fine);
-            c->err[i / c->stride] = bo_error(c, xb, fine);
+            c->err[i / stride] = bo_error(c, xb, fine);
         }
         if (bad) { *stop = 2; break; }
         bo_guards(c, t0 + dt * (i + 1), xb, c->U + (size_t)(i + 1) * nu,
