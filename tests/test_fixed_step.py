@@ -301,29 +301,41 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
-def test_run_with_the_compiled_chunk_is_the_run_with_the_casadi_chunk(monkeypatch):
+@pytest.mark.parametrize("road, duration, t_tol, x_tol", [(None, 3.0, 1e-9, 1e-9),
+                                                          ("iso8608:B", 1.5, 1e-7, 1e-5)])
+def test_run_with_the_compiled_chunk_is_the_run_with_the_casadi_chunk(monkeypatch, road,
+                                                                      duration, t_tol, x_tol):
     """The elevation axis at 40 km/h with the compiled chunks and pieces, and with the
-    CasADi ones: the same events, the same trajectory (equal to 1e-9: the chunks split
-    the run differently, so the sampled error estimates fall on other intervals).
+    CasADi ones: the same events, the same trajectory (the chunks split the run
+    differently, so the sampled error estimates fall on other intervals: on the sine road
+    equal to 1e-9; on the ISO road, where some intervals take the half steps' result in
+    one run and not the other, to 1e-5 of each state's range, the tolerance 1e-4).
     Intervals that both miss go to CVODES in both runs (the refined steps are the
     compiled path's)."""
     from barrel_ocp.core import hybrid
+    from barrel_ocp.jobs.simulate import road_overrides
     from barrel_ocp.systems.elevation_axis import ElevationAxis
-    ov = {"road.speed": 40 / 3.6}
     monkeypatch.setattr(hybrid._Run, "_refined", lambda self, *a: None)
-    fast = ElevationAxis(integrator="rk4").run(3.0, ov)
+    ax = ElevationAxis(integrator="rk4", road=road)
+    ov = road_overrides(ax, 40.0, None)
+    fast = ax.run(duration, ov)
     orig = hybrid._RK4Fns.__init__
 
     def without_c(self, *a, **k):
         orig(self, *a, **k)
         self.cscan = None
     monkeypatch.setattr(hybrid._RK4Fns, "__init__", without_c)
-    slow = ElevationAxis(integrator="rk4").run(3.0, ov)
+    slow = ElevationAxis(integrator="rk4", road=road).run(duration, ov)
     assert fast.stats["rk4_chunk_intervals"] < slow.stats["rk4_chunk_intervals"]
+    assert len(fast.events) > (20 if road else 0)
     assert [(e.guard, e.mode_after) for e in fast.events] == \
         [(e.guard, e.mode_after) for e in slow.events]
-    assert max(abs(a.t - b.t) for a, b in zip(fast.events, slow.events)) < 1e-9
-    assert np.abs((fast.x - slow.x) / hi_scale(fast)).max() < 1e-9
+    assert max(abs(a.t - b.t) for a, b in zip(fast.events, slow.events)) < t_tol
+    # (the friction feed-forward's filter follows tanh(w / 1e-5 rad/s), a step within
+    # microseconds of a reversal: on the ISO road it differs by 0.05 at one such switch
+    # between the runs; at the default k_fc = 0 it drives nothing)
+    keep = [i for i, n in enumerate(ax.integrator.x_names) if n != "controller.fc_z"]
+    assert np.abs((fast.x - slow.x) / hi_scale(fast))[:, keep].max() < x_tol
 
 
 def hi_scale(res):
