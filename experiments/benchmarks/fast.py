@@ -17,7 +17,8 @@ settle_s) against an rtol 1e-10, atol 1e-12 CVODES run (CVODES itself timed once
 are long enough to average the machine's noise), and whether the events (guard,
 mode after, time within 0.1 ms) are the same. LSODA: `simulate.py`'s baseline (scipy
 solve_ivp on the same compiled right-hand side, guards and resets, at the model file's
-rtol/atol), timed once. Prints a table of ratios; writes experiments/out/benchmark_fast.json.
+rtol/atol), timed once (--lsoda-repeats N: the least of N runs). Prints a table of ratios;
+writes experiments/out/benchmark_fast.json.
 """
 from __future__ import annotations
 
@@ -69,7 +70,7 @@ def timed(ax, D, ov, repeats, **kw):
     return min(walls), res
 
 
-def case_run(c, repeats, lsoda, interp):
+def case_run(c, repeats, lsoda, interp, lsoda_repeats=1):
     D = c.get("duration", 20.0)
     kw = dict(road=c.get("road"), dff=c.get("dff"))
     t0 = time.perf_counter()
@@ -100,16 +101,19 @@ def case_run(c, repeats, lsoda, interp):
         out["interp_err_pct"] = 100 * (peak(ai, ri) / pt - 1)
         out["interp_same_events"] = same_events(ri, rt)
     if lsoda:
-        sh = ScipyHybrid(ax, ov, "LSODA", hi.solver_opts["reltol"], hi.solver_opts["abstol"])
-        sh.set_inputs(D)           # the sampled road's inputs, as `ax.run` makes them
-        sh.fast(ax.system.initial_mode)
-        t0 = time.perf_counter()
-        try:
-            tg, _, e = sh.run(D)
-        except (RuntimeError, TypeError) as err:     # the baseline's own failures
-            out["lsoda_error"] = f"{type(err).__name__}: {err}"
-            return out
-        out["lsoda_s"] = time.perf_counter() - t0
+        walls = []
+        for _ in range(lsoda_repeats):
+            sh = ScipyHybrid(ax, ov, "LSODA", hi.solver_opts["reltol"], hi.solver_opts["abstol"])
+            sh.set_inputs(D)           # the sampled road's inputs, as `ax.run` makes them
+            sh.fast(ax.system.initial_mode)
+            t0 = time.perf_counter()
+            try:
+                tg, _, e = sh.run(D)
+            except (RuntimeError, TypeError) as err:     # the baseline's own failures
+                out["lsoda_error"] = f"{type(err).__name__}: {err}"
+                return out
+            walls.append(time.perf_counter() - t0)
+        out["lsoda_s"] = min(walls)
         pk = metrics.stabilization(tg, e, min(ax.settle_s, 0.5 * D))["peak_mrad"]
         out["lsoda_err_pct"] = 100 * (pk / pt - 1)
         out["lsoda_events"] = len(sh.events)
@@ -121,6 +125,9 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", type=int, default=None, help="run only case N (0-based)")
+    ap.add_argument("--lsoda-repeats", type=int, default=1,
+                    help="LSODA timed as the least of this many runs (default 1: its runs are "
+                         "long enough to average the machine's noise on an idle machine)")
     ap.add_argument("--out", default=str(OUT))
     a = ap.parse_args(argv)
     info = machine()
@@ -135,7 +142,8 @@ def main(argv=None):
     for i, c in enumerate(todo):
         main_case = c is CASES[0] or c is CASES[-1]
         say(f"{c['label']} ...")
-        rows.append(case_run(c, a.repeats, lsoda=main_case or not a.quick,
+        rows.append(case_run(c, a.repeats, lsoda_repeats=a.lsoda_repeats,
+                             lsoda=main_case or not a.quick,
                              interp=main_case or not a.quick))
     hdr = (f"{'case':28s} {'rk4 [s]':>8s} {'CVODES':>8s} {'interp.':>8s} {'LSODA':>8s} "
            f"{'LSODA/rk4':>9s} {'CV/rk4':>7s} {'CV/int':>7s} {'rk4 err':>9s} {'CV err':>9s} "
