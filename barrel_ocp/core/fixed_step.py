@@ -293,7 +293,7 @@ def compile_functions(funcs: list, tag: str, stats: dict, flags=None, extra: str
     stats["compiler"] = cc
     if cc is None:
         _say_once("barrel-ocp: no C compiler found (gcc, cc or $CC): the rk4 integrator runs "
-                  "interpreted (about 2-3x slower); install gcc to compile it")
+                  "interpreted (about 4-6x slower); install gcc to compile it")
         return None
     src = c_source(funcs, tag) + extra
     if flags is None:
