@@ -8,6 +8,9 @@
   an rtol 1e-10 CVODES run, with the same events.
 - Compiled libraries are cached by their source: a second build loads, not compiles;
   without a C compiler the same run is interpreted and gives the same numbers.
+- The compiled chunk (scan.c) against the CasADi chunk: the same outputs up to its first
+  candidate crossing, where it stops; its candidate rule that of the scan; whole runs
+  with and without it the same. Build time counts a nested build once.
 """
 
 import math
