@@ -220,6 +220,24 @@ def test_dask_local_cluster_gives_the_serial_results_and_survives_a_killed_worke
             ex.shutdown()
 
 
+def test_dask_worker_threads_share_no_axis(serial, tmp_path):
+    """A Dask worker runs its tasks on several threads (`dask worker`'s default is one a
+    core): one worker process of 2 threads gives the serial run's results, each case with
+    its own drawn beta (an axis shared by two threads would run one case with the other's
+    parameters, or with its buffers half overwritten)."""
+    distributed = pytest.importorskip("distributed")
+    spec, clean = serial
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        ex = make_executor(scheduler=cluster.scheduler_address)
+        try:
+            res = sweep(spec, tmp_path / "a", executor=ex, progress=False, plots=False)
+        finally:
+            ex.shutdown()
+    assert len({r["worker"] for r in res.records}) == 1
+    assert _outcome(res) == _outcome(clean)
+
+
 @pytest.mark.parametrize("table, line, needle", [
     ("axes", "speeed_kmh = [20]", "did you mean 'speed_kmh'"),
     ("spread", '"cylinder.bta" = {dist = "uniform", rel = 0.2}', "did you mean 'cylinder.beta'"),
@@ -263,9 +281,20 @@ def test_tuner_on_an_executor_evaluates_what_its_own_pool_does(tmp_path):
     gains = {"pos_kp": 5.0, "pos_ki": 0.0, "vel_kp": 1.2, "vel_ki": 5.0, "vel_kd": 0.0,
              "k_vff": 1.0, "k_dff": 1.0, "k_pf": 0.0, "k_fc": 0.0, "fc_lead": 0.05}
     own = Tuner(model, obj, gains, base, workers=1)
-    with make_executor(workers=2) as ex:
-        other = Tuner(model, obj, gains, base, executor=ex)
-        z = own.z_of(gains)
-        a, b = own.evaluate(z, grad=False), other.evaluate(z, grad=False)
+    z = own.z_of(gains)
+    a = own.evaluate(z, grad=False)
     own.close()
+    with make_executor(workers=2) as ex:
+        b = Tuner(model, obj, gains, base, executor=ex).evaluate(z, grad=False)
     assert a["f"] == b["f"] and np.array_equal(a["c"], b["c"]) and np.isfinite(a["f"])
+    # one Dask worker of two threads: its tasks (the road case and the step) share the
+    # worker's Evaluators, one at a time
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        ex = make_executor(scheduler=cluster.scheduler_address)
+        try:
+            c = Tuner(model, obj, gains, base, executor=ex).evaluate(z, grad=False)
+        finally:
+            ex.shutdown()
+    assert a["f"] == c["f"] and np.array_equal(a["c"], c["c"])

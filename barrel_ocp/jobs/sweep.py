@@ -44,6 +44,7 @@ import os
 import signal
 import sys
 import time
+import threading
 import tomllib
 from collections import OrderedDict
 from concurrent.futures.process import BrokenProcessPool
@@ -294,6 +295,13 @@ def code_hash() -> str:
 #: This process's ElevationAxis objects, built and compiled once each: {key: axis}.
 _AXES: OrderedDict = OrderedDict()
 _AXES_KEEP = 4
+#: Held by a case while it runs: a Dask worker runs tasks on several threads (`dask
+#: worker`'s default is one a core), and a cached axis, its integrator's buffers and its
+#: compiled code's work arrays serve one run at a time (two threads on one axis ran one
+#: case with the other's parameters, or crashed the worker). The cases of a process run
+#: one after another; parallel work comes from processes (`dask worker --nworkers N
+#: --nthreads 1`, or the local pool).
+ONE_CASE_AT_A_TIME = threading.Lock()
 
 
 def _axis(key):
@@ -338,7 +346,13 @@ def drawn_value(nominal, spread, x) -> float:
 
 def run_case(task) -> dict:
     """One case (a `task` of `Spec`-derived plain data): build or reuse the axis, draw the
-    parameters, `simulate`; the record, or the record with its error."""
+    parameters, `simulate`; the record, or the record with its error. One at a time in a
+    process (`ONE_CASE_AT_A_TIME`)."""
+    with ONE_CASE_AT_A_TIME:
+        return _run_case(task)
+
+
+def _run_case(task) -> dict:
     from ..jobs.simulate import simulate
     case, spec = task["case"], task["spec"]
     a = case["axes"]

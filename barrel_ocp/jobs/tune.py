@@ -354,11 +354,14 @@ def _work(task):
 
 def _work_on(job):
     """`_work` in another executor's worker (a sweep pool, a Dask cluster): (model,
-    objective, task), the Evaluators built there on first use."""
+    objective, task), the Evaluators built there on first use; one task at a time in a
+    process, like a sweep's cases (a Dask worker's threads share the Evaluators)."""
+    from .sweep import ONE_CASE_AT_A_TIME
     model, objective, task = job
-    if _EV.get("model") != model or _EV.get("obj") != objective:
-        _init_worker(model, objective)
-    return _work(task)
+    with ONE_CASE_AT_A_TIME:
+        if _EV.get("model") != model or _EV.get("obj") != objective:
+            _init_worker(model, objective)
+        return _work(task)
 
 
 #: The first-order optimality test's thresholds (`kkt`): a constraint (or a bound of z)
