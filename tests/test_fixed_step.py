@@ -356,3 +356,25 @@ def test_build_time_counts_a_nested_build_once():
     fn.chunk_scan(20, hi.dt)
     elapsed = _t.perf_counter() - t0
     assert 0 < hi.build_s - b0 <= elapsed
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_threads_sharing_an_integrator_take_turns():
+    """Two threads running one compiled axis at once (30 and 40 km/h) get the runs each
+    gets alone: the buffered calls and the C chunk's work arrays serve one run at a time."""
+    import threading
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    ax = ElevationAxis(integrator="rk4")
+    ovs = [{"road.speed": v / 3.6} for v in (30.0, 40.0)]
+    alone = [ax.run(1.0, ov).x for ov in ovs]
+    for _ in range(3):
+        got = [None, None]
+
+        def one(i):
+            got[i] = ax.run(1.0, ovs[i]).x
+        ts = [threading.Thread(target=one, args=(i,)) for i in range(2)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+        assert all(np.array_equal(a, g) for a, g in zip(alone, got))

@@ -37,6 +37,7 @@ import array
 import collections
 import contextlib
 import sys
+import threading
 import time as _time
 from dataclasses import dataclass, field
 
@@ -531,6 +532,9 @@ class HybridIntegrator:
         self._fns: dict[tuple, _ModeFns] = {}
         self._values: dict = {}
         self._buffered: dict = {}
+        # one run at a time: the buffered calls and the compiled chunk's work arrays are
+        # the integrator's own (threads sharing an integrator take turns)
+        self._lock = threading.RLock()
 
     @contextlib.contextmanager
     def building(self):
@@ -620,7 +624,14 @@ class HybridIntegrator:
         progress : callable(t) called after each chunk (for progress reports).
         integrator : 'cvodes' | 'rk4' for this run (default: the integrator's own; a run
                with sensitivities uses CVODES unless 'rk4' is asked for, which it refuses).
+        Threads sharing an integrator take turns: one run at a time.
         """
+        with self._lock:
+            return self._run(duration, x0, params, u, t0, mode, sens, x0_sens, sens_scale,
+                             progress, integrator)
+
+    def _run(self, duration, x0, params, u, t0, mode, sens, x0_sens, sens_scale, progress,
+             integrator):
         s = self.system
         tg = self.grid(duration, t0)
         nsteps = len(tg) - 1
