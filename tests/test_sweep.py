@@ -4,6 +4,7 @@ refused in one line, and tune's cases served by an executor."""
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import json
 import os
@@ -195,29 +196,37 @@ def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert len(csv) == 3 and "cylinder.beta" in csv[1].split(",")[-1] and csv[2].split(",")[-1] == ""
 
 
+@contextlib.contextmanager
+def dask_executor(workers, threads):
+    """A Dask LocalCluster of `workers` processes of `threads` threads on the loopback
+    interface, as a sweep executor."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=workers, threads_per_worker=threads, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        ex = make_executor(scheduler=cluster.scheduler_address)
+        try:
+            yield ex
+        finally:
+            ex.shutdown()
+
+
 def test_dask_local_cluster_gives_the_serial_results_and_survives_a_killed_worker(serial, tmp_path):
     """A Dask LocalCluster of 2 worker processes on the loopback interface gives the serial
     run's results; a worker killed after the first case is replaced and every case still
     finishes with the same results."""
-    distributed = pytest.importorskip("distributed")
     spec, clean = serial
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
-        ex = make_executor(scheduler=cluster.scheduler_address)
-        try:
-            res = sweep(spec, tmp_path / "a", executor=ex, progress=False, plots=False)
-            assert _outcome(res) == _outcome(clean)
-            killed = []
+    with dask_executor(2, 1) as ex:
+        res = sweep(spec, tmp_path / "a", executor=ex, progress=False, plots=False)
+        assert _outcome(res) == _outcome(clean)
+        killed = []
 
-            def kill_one(rec):
-                if not killed:
-                    killed.append(rec["worker"])
-                    os.kill(rec["worker"], signal.SIGKILL)
-            res = sweep(spec, tmp_path / "b", executor=ex, progress=False, plots=False,
-                        on_record=kill_one)
-            assert killed and _outcome(res) == _outcome(clean)
-        finally:
-            ex.shutdown()
+        def kill_one(rec):
+            if not killed:
+                killed.append(rec["worker"])
+                os.kill(rec["worker"], signal.SIGKILL)
+        res = sweep(spec, tmp_path / "b", executor=ex, progress=False, plots=False,
+                    on_record=kill_one)
+        assert killed and _outcome(res) == _outcome(clean)
 
 
 def test_dask_worker_threads_share_no_axis(serial, tmp_path):
@@ -225,15 +234,9 @@ def test_dask_worker_threads_share_no_axis(serial, tmp_path):
     core): one worker process of 2 threads gives the serial run's results, each case with
     its own drawn beta (an axis shared by two threads would run one case with the other's
     parameters, or with its buffers half overwritten)."""
-    distributed = pytest.importorskip("distributed")
     spec, clean = serial
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
-        ex = make_executor(scheduler=cluster.scheduler_address)
-        try:
-            res = sweep(spec, tmp_path / "a", executor=ex, progress=False, plots=False)
-        finally:
-            ex.shutdown()
+    with dask_executor(1, 2) as ex:
+        res = sweep(spec, tmp_path / "a", executor=ex, progress=False, plots=False)
     assert len({r["worker"] for r in res.records}) == 1
     assert _outcome(res) == _outcome(clean)
 
@@ -289,12 +292,6 @@ def test_tuner_on_an_executor_evaluates_what_its_own_pool_does(tmp_path):
     assert a["f"] == b["f"] and np.array_equal(a["c"], b["c"]) and np.isfinite(a["f"])
     # one Dask worker of two threads: its tasks (the road case and the step) share the
     # worker's Evaluators, one at a time
-    distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
-        ex = make_executor(scheduler=cluster.scheduler_address)
-        try:
-            c = Tuner(model, obj, gains, base, executor=ex).evaluate(z, grad=False)
-        finally:
-            ex.shutdown()
+    with dask_executor(1, 2) as ex:
+        c = Tuner(model, obj, gains, base, executor=ex).evaluate(z, grad=False)
     assert a["f"] == c["f"] and np.array_equal(a["c"], c["c"])
