@@ -162,6 +162,28 @@ def test_linear_oscillator_sensitivities_against_analytic_derivatives():
     assert_allclose(r.sens[:, ip, 3], np.sin(om * t) / om, atol=1e-7)
 
 
+def test_values_and_their_sensitivities_across_sampling_blocks():
+    """Values are sampled in blocks of SAMPLE_BLOCK points (the last one padded): on a
+    grid of two blocks and three points more, the spring torque is Hooke's law on the
+    state at every point, and its sensitivity to k is phi + k dphi/dk (closed form)."""
+    s = oscillator()
+    J, k, phi0, w0 = 2.0, 8.0, 0.3, -0.7
+    om = math.sqrt(k / J)
+    hi = HybridIntegrator(s, 0.005, **TIGHT)
+    n = 2 * hi.SAMPLE_BLOCK + 3
+    r = hi.run((n - 1) * 0.005, x0={"body.phi": phi0, "body.w": w0}, sens=["spring.k"])
+    t = r.t
+    assert len(t) == n
+    phi = phi0 * np.cos(om * t) + w0 / om * np.sin(om * t)
+    dphi_dk = (-phi0 * t * np.sin(om * t) + w0 * (t * np.cos(om * t) / om
+                                                 - np.sin(om * t) / om**2)) / (2 * J * om)
+    tau = r.value("spring.flange.tau")
+    assert_allclose(tau, k * r.state("body.phi"), atol=1e-12)
+    assert_allclose(tau, k * phi, atol=1e-6)
+    assert_allclose(r.value_sens("spring.flange.tau")[:, 0], phi + k * dphi_dk, atol=1e-6)
+    assert_allclose(r.values(["body.phi", "spring.flange.tau"])[-3:, 1], tau[-3:], rtol=0)
+
+
 def test_alias_elimination_happens_for_connected_ports():
     s = oscillator()
     # connect(body.flange, spring.flange): three potentials equal, flows sum to zero.

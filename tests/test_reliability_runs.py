@@ -117,8 +117,10 @@ def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
     t0 = time.perf_counter()
     _cli(["--version"], tmp_path).communicate(timeout=300)
     startup_s = time.perf_counter() - t0
-    # (60 s: the sampled road made a 5 s run end before the latest delay)
-    p = _cli(["simulate", "--speed", "40", "--duration", "60", "--road", "iso8608:C",
+    # (240 s: the run is interrupted, so its length costs nothing; 60 s ended before the
+    # latest delay on a fast machine with its libraries already compiled, and 5 s once
+    # the road was sampled)
+    p = _cli(["simulate", "--speed", "40", "--duration", "240", "--road", "iso8608:C",
               "--no-plots", "--out", "out"], tmp_path)
     time.sleep(1.5 * startup_s + delay_s)
     if p.poll() is not None:

@@ -119,16 +119,12 @@ class SimResult:
         """Several model variables on the grid, shape (nt, len(names))."""
         names = tuple(names)
         out = np.empty((len(self.t), len(names)))
-        nx = len(self.system.state_names)
+        hi = self.integrator
         for mi, mode in enumerate(self.modes):
             sel = np.nonzero(self.mode_index == mi)[0]
-            if len(sel) == 0:
-                continue
-            F = self.integrator.value_function(mode, names).map("vals", "serial", len(sel),
-                                                                [2], [])   # p not repeated
-            v = _Buffered(F)(t=self.t[sel][None, :], x=self.x[sel, :nx].T, p=self.params,
-                             u=self.u[sel].T)
-            out[sel] = v["v"].T
+            if len(sel):
+                out[sel] = hi.sample(("vals", tuple(mode), names), lambda: hi.value_function(mode, names),
+                                     self, sel)["v"]
         return out
 
     def value_sens(self, name) -> np.ndarray:
@@ -532,6 +528,7 @@ class HybridIntegrator:
         self._fns: dict[tuple, _ModeFns] = {}
         self._values: dict = {}
         self._buffered: dict = {}
+        self._blocks: dict = {}     # `sample`'s maps
         # one run at a time: the buffered calls and the compiled chunk's work arrays are
         # the integrator's own (threads sharing an integrator take turns)
         self._lock = threading.RLock()
@@ -771,6 +768,34 @@ class HybridIntegrator:
         return self._values[key]
 
 
+    #: Points per call of `sample`'s maps. A map is made once per mode and variable set
+    #: (2-3 ms): a map over all of a run's points, made anew for each run, cost time in
+    #: proportion to them (75 ms a variable on an 11 s run, 25 times its evaluation).
+    SAMPLE_BLOCK = 512
+
+    def sample(self, key, make, res: SimResult, sel) -> dict:
+        """{output: (len(sel), rows)}: the dense column outputs of the Function make() (t,
+        x, p, u), made once under `key`, at the points sel of res, BLOCK points a call
+        through one buffer (the last block padded with its last point)."""
+        with self._lock:
+            if key not in self._blocks:
+                with self.building():
+                    F = make()
+                    self._blocks[key] = _Buffered(F.map(F.name() + "_block", "serial",
+                                                        self.SAMPLE_BLOCK, [2], []))  # p once
+            buf, B, n = self._blocks[key], self.SAMPLE_BLOCK, len(sel)
+            out = None
+            for i in range(0, n, B):
+                idx = sel[np.minimum(np.arange(i, i + B), n - 1)]
+                r = buf(t=res.t[idx][None, :], x=res.x[idx, : self.nx].T, p=res.params,
+                        u=res.u[idx].T)
+                if out is None:
+                    out = {k: np.empty((n, v.shape[0])) for k, v in r.items()}
+                m = min(B, n - i)
+                for k, v in r.items():
+                    out[k][i: i + m] = v[:, :m].T
+            return out
+
     def _value_sens(self, res: SimResult, name):
         s = self.system
         j = s.value_names.index(name)
@@ -780,18 +805,19 @@ class HybridIntegrator:
         for k, n in enumerate(res.sens_names):
             if n in s.param_names:
                 Ep[s.param_names.index(n), k] = 1.0
+
+        def make(mode):
+            v = s.mode_model(mode).exprs["values"][j]
+            return ca.Function("vj", [tsym, s.x, s.p, s.u],
+                               [ca.densify(ca.jacobian(v, s.x)).T,
+                                ca.densify(ca.jacobian(v, s.p)).T],
+                               ["t", "x", "p", "u"], ["vx", "vp"])
         for mi, mode in enumerate(res.modes):
             sel = np.nonzero(res.mode_index == mi)[0]
-            if not len(sel):
-                continue
-            v = s.mode_model(mode).exprs["values"][j]
-            fj = ca.Function("vj", [tsym, s.x, s.p, s.u],
-                             [ca.jacobian(v, s.x), ca.jacobian(v, s.p)])
-            vx, vp = fj(res.t[sel][None, :], res.x[sel, : self.nx].T, res.params,
-                        res.u[sel].T if res.u.shape[1] else np.zeros((0, len(sel))))
-            vx = np.array(vx).reshape(self.nx, len(sel), order="F").T     # (n, nx)
-            vp = np.array(vp).reshape(len(res.params), len(sel), order="F").T
-            out[sel] = np.einsum("ij,ijk->ik", vx, res.sens[sel, : self.nx]) + vp @ Ep
+            if len(sel):
+                r = self.sample(("sens", tuple(mode), name), lambda: make(mode), res, sel)
+                out[sel] = np.einsum("ij,ijk->ik", r["vx"], res.sens[sel, : self.nx]) + \
+                    r["vp"] @ Ep
         return out
 
 
