@@ -1,7 +1,7 @@
 """Thesis (Table 2) gains against the gains of `barrel-ocp tune`.
 
-    barrel-ocp tune                      # writes out/tune/gains.toml (a few minutes)
-    python experiments/tuning.py         # about 5-9 min on 2 idle cores (ISO runs dominate)
+    barrel-ocp tune                      # writes out/tune/gains.toml (about 8 min on 2 idle cores)
+    python experiments/tuning.py         # about 30 s on 2 idle cores (ISO runs dominate)
     python experiments/tuning.py --gains FILE --no-diagnostics
 
 Both gain sets, dither on (as `simulate` runs it), 20 s runs, metrics after the model's
