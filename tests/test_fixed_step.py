@@ -269,7 +269,9 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
     interpreter's) from the same points of a run with events: the same states, guards,
     noise levels, error samples and domain counts on the intervals the compiled one
     computes, and it stops exactly after the first interval where the scan's rule
-    (`_Run._candidates`) finds a candidate crossing, or runs the whole chunk if none."""
+    (`_Run._candidates`) finds a candidate crossing or whose error sample is above 1
+    (stop 3, where no candidate is), or runs the whole chunk if neither. With
+    stride 1 (`_Run._local_errors`) it stops at the first interval above 1."""
     from barrel_ocp.jobs.simulate import road_overrides
     from barrel_ocp.systems.elevation_axis import ElevationAxis
     ax = ElevationAxis(integrator="rk4", road="iso8608:B")
@@ -277,7 +279,7 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
     hi = ax.integrator
     assert len(res.events) > 20
     run = _Run.__new__(_Run)
-    stops = {0: 0, 1: 0}
+    stops = {0: 0, 1: 0, 3: 0}
     for i, k in enumerate(np.linspace(10, len(res.t) - 202, 40).astype(int)):
         M = (200, 6)[i % 2]                 # (events every 10 ms or so: short ones end)
         fn = hi.fns(res.modes[res.mode_index[k]], hi.default_nsub())
@@ -288,7 +290,7 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
                       u=U.T)
         n = c["xf"].shape[1]
         stops[stop] += 1
-        assert stop in (0, 1) and (stop == 1 or n == M)
+        assert stop in (0, 1, 3) and (stop != 0 or n == M)
         np.testing.assert_allclose(c["xf"], ref["xf"][:, :n], rtol=1e-12, atol=1e-14)
         for key in ("g", "gdot", "n"):
             np.testing.assert_allclose(c[key], ref[key][:, : n + 1], rtol=1e-10, atol=1e-12)
@@ -299,8 +301,17 @@ def test_compiled_chunk_is_the_casadi_chunk_up_to_its_first_candidate():
         tol = hi.solver_opts["abstol"] * ref["n"][:, 0] + 4 * hi.event_tol * np.abs(gd[:, 0])
         cand = np.nonzero(run._candidates(g[:, :-1], gd[:, :-1], g[:, 1:], gd[:, 1:], hi.dt,
                                           tol).any(axis=0))[0]
-        assert (cand[0] + 1 if len(cand) else M) == n
-    assert min(stops.values()) >= 3, stops           # both outcomes seen
+        over = np.nonzero(~(ref["err"][0] <= 1))[0] * hi.err_stride     # sampled intervals
+        first_cand = cand[0] + 1 if len(cand) else M + 1
+        first_over = over[0] + 1 if len(over) else M + 1
+        assert min(first_cand, first_over, M) == n
+        assert stop == (1 if first_cand == n else 3 if first_over == n else 0)
+        if stop == 0:
+            e1, s1 = fn.cscan(x0, res.params, res.t[k], U, M, hi.dt, fn.nsub, stride=1)
+            n1 = e1["xf"].shape[1]
+            assert (s1 == 3 and e1["err"][0, n1 - 1] > 1) or (s1 == 0 and n1 == M)
+            assert np.all(e1["err"][0, : n1 - 1] <= 1)
+    assert stops[0] >= 3 and stops[1] >= 3 and stops[3] >= 1, stops   # every outcome seen
 
 
 @pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
@@ -378,3 +389,35 @@ def test_threads_sharing_an_integrator_take_turns():
         for t in ts:
             t.join()
         assert all(np.array_equal(a, g) for a, g in zip(alone, got))
+
+
+class Forced(Fragment):
+    """x' = -k x + a sin(w t): a 300 Hz forcing that RK4 at 0.5 ms resolves only with its
+    half steps (h w = 0.94 rad)."""
+
+    def __init__(self, name="forced"):
+        super().__init__(name)
+        k = self.parameter("k", "1/s", default=50.0)
+        a = self.parameter("a", "1/s", default=100.0)
+        w = self.parameter("w", "rad/s", default=2 * math.pi * 300)
+        x = self.state("x", "", start=1.0)
+        self.equation(self.der(x) + k * x - a * ca.sin(w * time), "forced decay")
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler")
+def test_a_chunk_stops_where_its_error_sample_fails():
+    """Where RK4 misses its tolerances on most intervals (300 Hz forcing, 0.5 ms steps),
+    the run keeps them through the half steps and meets the closed form; a compiled chunk
+    stops at its first error sample above the tolerances, so the intervals computed stay
+    a small multiple of the run's (a chunk running on to its full length for every
+    accepted interval made gyro-noise runs on the elevation axis 25 times slower)."""
+    s = system(Forced())
+    hi = HybridIntegrator(s, 1e-3, integrator="rk4")
+    r = hi.run(2.0)
+    k, a, w = 50.0, 100.0, 2 * math.pi * 300
+    C = 1.0 + a * w / (k**2 + w**2)
+    exact = C * np.exp(-k * r.t) + a * (k * np.sin(w * r.t) - w * np.cos(w * r.t)) / (k**2 + w**2)
+    assert np.abs(r.state("forced.x") - exact).max() < 3 * hi.rk4_rtol     # |x| <= 1.02
+    n = len(r.t) - 1
+    assert r.stats["rk4_half_step_intervals"] > n / 2
+    assert r.stats["rk4_chunk_intervals"] < 3 * n

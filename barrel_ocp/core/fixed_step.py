@@ -213,8 +213,9 @@ class CompiledScan:
         """Up to M intervals of dt from (t0, x0 scaled), U (M + 1, nu) the inputs at the
         points: ({xf (nx, n), g, gdot, n (ng, n + 1), err, low (1, ...)}: the chunk_scan
         outputs of the n intervals computed, copies), stop (1: a candidate crossing in the
-        last interval, 2: a non-finite state there, 0: neither). `stride`: every how
-        many intervals an error sample (default: the run's err_stride)."""
+        last interval, 2: a non-finite state there, 3: its error sample above 1, 0: none
+        of these, n = M). `stride`: every how many intervals an error sample (default:
+        the run's err_stride)."""
         if M > self.M:
             raise ValueError(f"bo_scan: {M} intervals; the buffers hold {self.M}")
         b, ng = self._b, self._ng

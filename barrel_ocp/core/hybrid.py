@@ -1449,16 +1449,20 @@ class _Run:
         """The local-error estimates (`_estimate`) of the m intervals from grid point k
         (XX: the scaled states at grid points k, k+1, ...), and j -> the half steps'
         scaled result of interval k + j. Compiled: the C chunk again from point k with an
-        estimate on every interval (the chunk's intervals, so no candidate stops it)."""
-        self.stats["rk4_error_samples"] += m
+        estimate on every interval (the chunk's intervals, so no candidate stops it); it
+        stops at the first interval above the tolerances, the one the caller takes, so
+        the estimates end there."""
         if fn.cscan is not None and not self.step_u.any():
-            r, _ = fn.cscan(XX[0], self.p, self.tg[k], self._inputs(k, m + 1), m, self.hi.dt,
-                            fn.nsub, stride=1)
-            if r["xf"].shape[1] == m:
+            r, stop = fn.cscan(XX[0], self.p, self.tg[k], self._inputs(k, m + 1), m,
+                               self.hi.dt, fn.nsub, stride=1)
+            n = r["xf"].shape[1]
+            if n == m or stop == 3:
+                self.stats["rk4_error_samples"] += n
                 err = r["err"][0]
                 err[~np.isfinite(err)] = np.inf
                 return err, lambda j: fn.cscan.piece(XX[j], self.p, self.tg[k + j], self.hi.dt,
                                                      self.u[k + j], fn.nsub, True)["xfine"]
+        self.stats["rk4_error_samples"] += m
         i = np.arange(m)
         r = self.hi.call(fn.fine_map(m), x0=XX[i].T, p=np.concatenate([self.p, [self.hi.dt]]),
                          t0=self.tg[k + i][None, :], u=self.u[k + i].T)

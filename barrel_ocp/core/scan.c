@@ -14,10 +14,13 @@
    norm of the tolerances rtol, atol: 1 = at the tolerance); how many states are at or
    below their lower limit at each point. Unlike a CasADi map it stops after the first
    interval that holds a candidate crossing (`bo_candidate`, the rule of
-   `_Run._candidates`; tol from the guards' noise levels at the chunk's first point) or a
-   state that is not finite: nothing is computed past an event. Returns the number of
+   `_Run._candidates`; tol from the guards' noise levels at the chunk's first point), a
+   state that is not finite, or an error sample above 1 (or not finite): nothing is
+   computed past an event or past what the event loop will redo (`_Run._estimate` takes
+   the chunk up to its first interval above the tolerances). Returns the number of
    intervals computed; *stop = 1 when the last one holds a candidate crossing, 2 when its
-   state is not finite, else 0. Layouts are column-major as CasADi's: U (nu, M + 1),
+   state is not finite, 3 when its error sample is above 1 (and it holds no candidate),
+   else 0. Layouts are column-major as CasADi's: U (nu, M + 1),
    X (nx, M) scaled states, G, GD, N (ng, M + 1), err (ceil(M / stride), room for M),
    low (M).
 
@@ -193,7 +196,7 @@ int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int stride, int *s
     for (i = 0; i < M; i++) {
         const double *xa = i ? c->X + (size_t)(i - 1) * nx : c->x0, *u = c->U + (size_t)i * nu;
         double *xb = c->X + (size_t)i * nx, t = t0 + dt * i, lowc = 0;
-        int bad = 0;
+        int bad = 0, over = 0;
         bo_steps(c, nsub, t, dt, xa, u, xb);
         n = i + 1;
         for (j = 0; j < nx; j++) {
@@ -204,6 +207,7 @@ int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int stride, int *s
         if (i % stride == 0) {     /* the error sample: the half steps */
             bo_steps(c, 2 * nsub, t, dt, xa, u, fine);
             c->err[i / stride] = bo_error(c, xb, fine);
+            if (!(c->err[i / stride] <= 1)) over = 1;
         }
         if (bad) { *stop = 2; break; }
         bo_guards(c, t0 + dt * (i + 1), xb, c->U + (size_t)(i + 1) * nu,
@@ -214,6 +218,7 @@ int bo_scan(bo_ctx *c, double t0, int M, double dt, int nsub, int stride, int *s
                              c->G[(size_t)(i + 1) * ng + j], c->GD[(size_t)(i + 1) * ng + j],
                              dt, tol[j], c->herm, c->nherm))
                 *stop = 1;
+        if (!*stop && over) *stop = 3;
         if (*stop) break;
     }
     return n;
