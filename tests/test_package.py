@@ -168,7 +168,9 @@ def test_pyproject_ships_every_subpackage_and_the_data_the_code_reads():
     assert "*.toml" in tool["package-data"]["barrel_ocp.models"]
     assert "*.mat" in tool["package-data"]["barrel_ocp.data"]
     assert (PKG / "data" / "datak.mat").is_file()
-    assert {"c/*.c", "c/*.h"} <= set(tool["package-data"]["barrel_ocp.fmu"])
+    assert "barrel_ocp.fmu.c" in listed     # (a data directory Python can import)
+    assert {"*.c", "*.h"} <= set(tool["package-data"]["barrel_ocp.fmu.c"])
+    assert "*.c" in tool["package-data"]["barrel_ocp.core"] and (PKG / "core" / "scan.c").is_file()
     assert {p.name for p in (PKG / "fmu" / "c").iterdir()} >= {
         "fmu.c", "fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"}
 
