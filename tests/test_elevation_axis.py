@@ -111,7 +111,7 @@ def test_initial_state_is_at_rest(road, speed_kmh, dither):
     x0 = ax.initial_state(p)
     names = ax.system.state_names
     fn = ax.integrator.fns(ax.system.initial_mode)
-    U = ax.road_inputs(p, ax.integrator.grid(0.01))[0]     # the sampled road's, at t = 0
+    U = ax.inputs(p, ax.integrator.grid(0.01))[0]     # the sampled road's, at t = 0
     u0 = np.zeros(0) if U is None else U[0]
     assert (U is None) == (road == "sine")
     xdot = dict(zip(names, np.array(fn.f(0.0, x0, p, u0)).ravel()))

@@ -144,6 +144,49 @@ def test_gyro_noise_has_its_angle_random_walk_and_bias_instability():
                               GyroNoise(5).evaluate(t[:100], N, B))
 
 
+def test_sampled_gyro_noise_is_the_noise_between_its_samples():
+    """The noise as sampled quintics (`SampledNoise`, 1 ms grid): at the grid points it is
+    the harmonic sum and its first two derivatives; midway and at random instants it is
+    within its bound (h^6 max|n^(6)| / 46080), which is below 2e-3 of the noise's size."""
+    from barrel_ocp.components.sensors import GyroNoise, SampledNoise
+    from barrel_ocp.components.sources import horner
+    from barrel_ocp.core import Fragment
+    n = GyroNoise(7)
+    sn = SampledNoise(n, Fragment("g"))
+    tg = np.arange(0.0, 0.5 + 1e-12, 1e-3)
+    U, (bw, bb) = sn.samples(tg)
+    assert U.shape == (len(tg), 13)
+    rng = np.random.default_rng(1)
+    k = rng.integers(0, len(tg) - 1, 300)
+    tau = np.concatenate([np.zeros(20), np.full(20, 5e-4), rng.uniform(0, 1e-3, 260)])
+    for col, (N, B), bound in ((slice(1, 7), (1.0, 0.0), bw), (slice(7, 13), (0.0, 1.0), bb)):
+        got = horner(list(U[k, col].T), tau)
+        exact = n.evaluate(tg[k] + tau, N, B)
+        assert np.abs(got - exact).max() <= bound
+        assert np.abs(got[:20] - exact[:20]).max() < 1e-12 * np.abs(exact).max()
+        assert bound < 2e-3 * np.abs(n.evaluate(tg, N, B)).max()
+    assert np.array_equal(U[:-1, 0], tg[:-1]) and np.array_equal(U[-1], U[-2])
+
+
+def test_axis_with_sampled_gyro_noise_runs_as_with_its_harmonic_sum():
+    """The axis at 40 km/h with noisy gyros, the noise sampled (the default) and as its
+    harmonic sum: the same events, the error within 1e-4 of its peak (the samples'
+    bound in the stats is 1e-6 rad/s, about 1e-3 of the noise at 300 Hz, which the 30 Hz
+    gyro divides by 100)."""
+    from barrel_ocp.jobs.simulate import road_overrides
+    from barrel_ocp.systems.elevation_axis import ElevationAxis
+    runs = []
+    for sampled in (True, False):
+        ax = ElevationAxis(integrator="rk4", gyro_noise=2, sampled_noise=sampled)
+        assert bool(ax.system.sampled_noise) == sampled
+        r = ax.run(1.0, road_overrides(ax, 40.0, None))
+        runs.append((r, r.value("barrel.flange.phi") - r.value("reference.theta_ref")))
+    (ra, ea), (rb, eb) = runs
+    assert 0 < ra.stats["gyro_barrel_noise_sample_error_bound_rad_s"] < 1e-5
+    assert [(e.guard, e.mode_after) for e in ra.events] == [(e.guard, e.mode_after) for e in rb.events]
+    assert np.abs(ea - eb).max() < 1e-4 * np.abs(eb).max()
+
+
 def test_axis_on_a_long_sine_follows_the_road_quasi_statically():
     """On the Appendix 3 sine (100 m at 40 km/h: 0.11 Hz, far below the 0.8 Hz pitch
     mode) the suspended hull pitches as a rigid hull over its first to last station, and

@@ -35,6 +35,8 @@ import numpy as np
 
 from barrel_ocp.errors import InputError
 
+from .sources import horner, quintic_hermite
+
 TWO_PI = 2.0 * math.pi
 
 # ISO 8608 geometric-mean displacement PSD G_d(n0) [m^3] at n0 = 0.1 cycle/m, per road class
@@ -418,12 +420,7 @@ class SampledRoad(RoadProfile):
         return self.contacts[-1]
 
     def height(self, s):
-        c = self._contact(s)
-        tau = self._t - self.t_ref
-        out = c[2][5]
-        for m in range(4, -1, -1):
-            out = out * tau + c[2][m]
-        return out
+        return horner(self._contact(s)[2], self._t - self.t_ref)
 
     def slope(self, s):
         return ca.jacobian(self.height(s), self._t) / self._contact(s)[1]
@@ -465,14 +462,7 @@ class SampledRoad(RoadProfile):
         cols = [tg[:-1]]
         for s0, v in contacts:
             d = self.exact.derivatives(s0 + v * tg, phases, gd_n0)
-            y, yd, ydd = d[:, 0], v * d[:, 1], v * v * d[:, 2]
-            c0, c1, c2 = y[:-1], yd[:-1], ydd[:-1] / 2
-            D = y[1:] - (c0 + (c1 + c2 * h) * h)
-            Dd = yd[1:] - (c1 + 2 * c2 * h)
-            Ddd = ydd[1:] - 2 * c2
-            cols += [c0, c1, c2, (10 * D - 4 * Dd * h + Ddd * h * h / 2) / h**3,
-                     (-15 * D + 7 * Dd * h - Ddd * h * h) / h**4,
-                     (6 * D - 3 * Dd * h + Ddd * h * h / 2) / h**5]
+            cols += quintic_hermite(h, d[:, 0], v * d[:, 1], v * v * d[:, 2])
         U = np.column_stack(cols)
         U = np.vstack([U, U[-1:]])
         v_max = max(abs(v) for _, v in contacts)

@@ -16,6 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..core import HYDRAULIC, ROTATIONAL, SIGNAL, Fragment
+from .sources import horner, quintic_hermite
 
 POS = (0.0, float("inf"))
 STRICT_POS = (5e-324, float("inf"))   # > 0: the smallest positive double is allowed
@@ -65,6 +66,74 @@ class GyroNoise:
         return (arw * np.sin(w + self.phase_w) @ self.amp_w
                 + bias * np.sin(w + self.phase_b) @ self.amp_b)
 
+    def derivatives(self, t) -> np.ndarray:
+        """(len(t), 2, 3): the white and the flicker part per unit coefficient and their
+        first two time derivatives at the times t [s]."""
+        t = np.asarray(t, float)
+        om = 2 * math.pi * self.f
+        # sin(w t + ph) = sin(w t) cos(ph) + cos(w t) sin(ph): one sine and cosine table
+        # for both parts, then one product ([sin cos] (n, 2 nh) by (2 nh, 6))
+        cols = []
+        for ph, amp in ((self.phase_w, self.amp_w), (self.phase_b, self.amp_b)):
+            a, b = amp * np.cos(ph), amp * np.sin(ph)
+            cols += [np.concatenate([a, b]), np.concatenate([-b * om, a * om]),
+                     np.concatenate([-a * om**2, -b * om**2])]
+        W = np.column_stack(cols)
+        out = np.empty((len(t), 6))
+        for k in range(0, len(t), 4096):            # (4096 x n_harmonics at a time)
+            arg = np.outer(t[k: k + 4096], om)
+            out[k: k + 4096] = np.hstack([np.sin(arg), np.cos(arg)]) @ W
+        return out.reshape(len(t), 2, 3)
+
+    def hermite_error_bound(self, h) -> np.ndarray:
+        """Bounds on the sampled parts' error (`SampledNoise`) on intervals of h [s]: the
+        quintic Hermite's h^6 max|n^(6)| / 46080, per unit coefficient (white, flicker)."""
+        om6 = (2 * math.pi * self.f) ** 6
+        return np.array([self.amp_w @ om6, self.amp_b @ om6]) * h**6 / 46080.0
+
+
+class SampledNoise:
+    """A GyroNoise given to the model as sampled signals instead of its harmonic sum (as
+    `road.SampledRoad` does for a road): on each grid interval its white and flicker
+    parts are quintics in time matching them and their first two derivatives at both
+    ends, with coefficients as smooth inputs of the gyro (`noise_t_ref`, `white_c0..c5`,
+    `flicker_c0..c5`), computed before a run (`samples`). A right-hand side then costs
+    two polynomials per gyro instead of 800 sines. The error (`GyroNoise.
+    hermite_error_bound`) is largest for the top lines (300 Hz against a 1 ms grid:
+    about 1e-3 of their size), which the gyro's 30 Hz low pass then divides by about
+    100."""
+
+    def __init__(self, noise: GyroNoise, frag: Fragment):
+        from ..core import time as t
+        self.noise = noise
+        self.t_ref = frag.input("noise_t_ref", "s", smooth=True,
+                                doc="start of the noise samples' interval")
+        self.cw = [frag.input(f"white_c{m}", f"1/s^{m + 0.5:g}", smooth=True,
+                              doc=f"white noise per unit arw: coefficient of (t - t_ref)^{m}")
+                   for m in range(6)]
+        self.cb = [frag.input(f"flicker_c{m}", f"1/s^{m}", smooth=True,
+                              doc=f"flicker noise per unit bias: coefficient of (t - t_ref)^{m}")
+                   for m in range(6)]
+        tau = t - self.t_ref
+        self.white, self.flicker = horner(self.cw, tau), horner(self.cb, tau)
+
+    def symbols(self) -> list:
+        """The input symbols, in the order of `samples`' columns."""
+        return [self.t_ref, *self.cw, *self.cb]
+
+    def samples(self, tg) -> tuple[np.ndarray, np.ndarray]:
+        """((len(tg), 13) input samples in `symbols` order: row k the quintics of [tg[k],
+        tg[k+1]], the last row repeating the last interval's), error bounds per unit
+        coefficient (white, flicker) for the grid's longest interval."""
+        tg = np.asarray(tg, float)
+        h = np.diff(tg)
+        d = self.noise.derivatives(tg)
+        cols = [tg[:-1]]
+        for i in range(2):
+            cols += quintic_hermite(h, d[:, i, 0], d[:, i, 1], d[:, i, 2])
+        U = np.column_stack(cols)
+        return np.vstack([U, U[-1:]]), self.noise.hermite_error_bound(float(h.max()))
+
 
 class Gyro(Fragment):
     """Rate gyroscope measuring the absolute rate `w` of the flange it is attached to,
@@ -84,7 +153,7 @@ class Gyro(Fragment):
     Outputs: rate (= y).
     """
 
-    def __init__(self, name="gyro", doc="", noise=None):
+    def __init__(self, name="gyro", doc="", noise=None, sampled=False):
         from ..core import time as t
         super().__init__(name, doc or self.__doc__)
         wn = self.parameter("wn", "rad/s", doc="gyro natural frequency", bounds=STRICT_POS,
@@ -95,7 +164,12 @@ class Gyro(Fragment):
                              doc="angle random walk (used with noise on)")
         bias = self.parameter("bias_instability", "rad/s", default=0.0, bounds=POS,
                               doc="bias instability (used with noise on)")
-        n = noise.expr(t, arw, bias) if noise is not None else 0.0
+        #: the noise as sampled signals (`SampledNoise`), with `sampled`; else None
+        self.sampled_noise = SampledNoise(noise, self) if noise is not None and sampled else None
+        if self.sampled_noise is not None:
+            n = arw * self.sampled_noise.white + bias * self.sampled_noise.flicker
+        else:
+            n = noise.expr(t, arw, bias) if noise is not None else 0.0
         y = self.state("y", "rad/s", doc="measured rate")
         yd = self.state("ydot", "rad/s^2", doc="derivative of the measured rate")
         f = self.port("flange", ROTATIONAL)

@@ -17,9 +17,32 @@ from ..core import time as tsym
 from ..errors import ModelError
 
 __all__ = ["HullDrive", "SpoolCommand", "SignalInput", "SignalSink", "DemandInput",
-           "FixedPressure"]
+           "FixedPressure", "quintic_hermite", "horner"]
 
 TWO_PI = 2.0 * math.pi
+
+
+# ---- sampled signals (a road, a gyro's noise) ------------------------------------------------
+def quintic_hermite(h, y, yd, ydd) -> list:
+    """Coefficients c0..c5 of (t - t_k)^m on each grid interval [t_k, t_k + h_k] of the
+    quintic that matches the signal y and its first two time derivatives yd, ydd (numpy
+    arrays on the grid points) at both ends: a C2 piecewise polynomial. Its error on an
+    interval is tau^3 (tau - h)^3 y^(6) / 720, at most h^6 max|y^(6)| / 46080."""
+    c0, c1, c2 = y[:-1], yd[:-1], ydd[:-1] / 2
+    D = y[1:] - (c0 + (c1 + c2 * h) * h)
+    Dd = yd[1:] - (c1 + 2 * c2 * h)
+    Ddd = ydd[1:] - 2 * c2
+    return [c0, c1, c2, (10 * D - 4 * Dd * h + Ddd * h * h / 2) / h**3,
+            (-15 * D + 7 * Dd * h - Ddd * h * h) / h**4,
+            (6 * D - 3 * Dd * h + Ddd * h * h / 2) / h**5]
+
+
+def horner(cs, tau):
+    """The polynomial sum_m cs[m] tau^m (SX or numbers)."""
+    out = cs[-1]
+    for c in cs[-2::-1]:
+        out = out * tau + c
+    return out
 
 
 class HullDrive(Fragment):

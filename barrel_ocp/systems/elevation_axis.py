@@ -32,13 +32,16 @@ from ..config.model_file import load_model
 DFF_CHOICES = ("thesis", "derived", "none")
 
 
-def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_road=False):
+def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_road=False,
+          sampled_noise=False):
     """Assemble the elevation axis. `profile`/`hull`: road objects (None: the sine road
     on the model's amplitude/wavelength parameters with the point-contact hull).
     `sampled_road`: an ISO 8608 road enters as sampled signals (`road.SampledRoad`; the
     system's attribute `sampled_road`, None otherwise), not as its harmonic sum.
     `gyro_noise`: None (off) or a seed: both gyros get a GyroNoise realisation, the
-    barrel's from seed 2 s and the hull's from 2 s + 1 (independent, reproducible)."""
+    barrel's from seed 2 s and the hull's from 2 s + 1 (independent, reproducible);
+    `sampled_noise`: as sampled signals (`sensors.SampledNoise`; the system's attribute
+    `sampled_noise`, {gyro name: SampledNoise}, empty otherwise)."""
     from ..components.sensors import GyroNoise
     nb, nh = (None, None) if gyro_noise is None else \
         (GyroNoise(2 * int(gyro_noise)), GyroNoise(2 * int(gyro_noise) + 1))
@@ -51,7 +54,8 @@ def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_ro
     cyl = top.add(Cylinder("cylinder"))
     valve = top.add(ServoValve("valve"))
     lp = top.add(LoadPressure("load_pressure"))
-    gb, gh = top.add(Gyro("gyro_barrel", noise=nb)), top.add(Gyro("gyro_hull", noise=nh))
+    gb = top.add(Gyro("gyro_barrel", noise=nb, sampled=sampled_noise))
+    gh = top.add(Gyro("gyro_hull", noise=nh, sampled=sampled_noise))
     inc = top.add(AngleSensor("inclinometer"))
     ref = top.add(Reference("reference", reference))
     ctl = top.add(CascadeController("controller"))
@@ -73,6 +77,7 @@ def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_ro
     top.connect(P(ctl, "demand"), P(valve, "demand"))
     system = assemble(top)
     system.sampled_road = getattr(road, "sampled_road", None)
+    system.sampled_noise = {g.name: g.sampled_noise for g in (gb, gh) if g.sampled_noise}
     return system
 
 
@@ -147,12 +152,17 @@ class ElevationAxis:
         right-hand side and guard (False: the FMU export, which has no inputs). Runs
         with sensitivities with respect to the road's own parameters (speed, phases,
         level, station positions) need False.
+    sampled_noise : the gyro noise (with gyro_noise) enters as sampled signals (the
+        default, True; `sensors.SampledNoise`: a quintic per grid interval for each
+        gyro's white and flicker parts, the bound in the run's stats
+        `<gyro>_noise_sample_error_bound_rad_s`) rather than as 800 sines per gyro in
+        every right-hand side.
     """
 
     def __init__(self, model="elevation_axis", *, road=None, hull=None, dff=None,
                  reference="zero", dither=True, overrides=None, rtol=None, atol=None, dt=None,
                  chunk=200, quadratures=None, integrator="cvodes", rk4_step=None,
-                 gyro_noise=None, sampled_road=True):
+                 gyro_noise=None, sampled_road=True, sampled_noise=True):
         self.model = load_model(model)
         opt = self.model.section("options")
         self.options = opt
@@ -188,7 +198,8 @@ class ElevationAxis:
                 gyro_noise, int) or gyro_noise < 0):
             raise InputError(f"gyro noise seed {gyro_noise!r} must be an integer >= 0")
         self.gyro_noise = gyro_noise
-        self.system = build(profile, hull_obj, reference, gyro_noise, sampled_road)
+        self.system = build(profile, hull_obj, reference, gyro_noise, sampled_road,
+                            sampled_noise)
         try:        # the states' typical magnitudes (the integrator's scaling)
             self.system.set_nominal(self.model.nominals_for(self.system))
         except ModelError as e:
@@ -219,7 +230,8 @@ class ElevationAxis:
             integrator=integrator, rk4_step=rk4_step)
         self._x0_fn = self._initial_state_function()
         self._road_fn, self.road_params, self._road_perm = self._road_function()
-        self._road_last = None      # the last road samples (`road_inputs`)
+        self._road_last = None      # the last road samples (`inputs`)
+        self._noise_last = None     # the last noise samples, by grid (`inputs`)
 
     # ---- parameters ---------------------------------------------------------------------
     def _check(self, v):
@@ -340,23 +352,38 @@ class ElevationAxis:
         perm = [s.input_names.index(s.name_of_sym[str(x)]) for x in sr.symbols()]
         return ca.Function("road_contacts", [s.p], outs), names, perm
 
-    def road_inputs(self, p, tg) -> tuple[np.ndarray, float]:
-        """(input samples (len(tg), nu), interpolation error bound [m]) of the sampled
-        road on the grid `tg` for the parameter vector `p`; (None, 0) without one. The
-        last samples are kept: a run on the same grid with the same road parameters
-        (contacts, speeds, phases, class) takes a copy of them."""
-        if self._road_fn is None:
-            return None, 0.0
-        s0, v, ph, gd = (np.array(o, float).ravel() for o in self._road_fn(p))
-        key = np.concatenate([s0, v, ph, gd])
-        last = self._road_last
-        if last is not None and np.array_equal(last[0], key) and np.array_equal(last[1], tg):
-            return last[2].copy(), last[3]
-        V, bound = self.system.sampled_road.samples(tg, list(zip(s0, v)), ph, float(gd[0]))
-        U = np.empty((len(tg), len(self.system.input_names)))
-        U[:, self._road_perm] = V
-        self._road_last = (key, np.array(tg, float), U.copy(), bound)
-        return U, bound
+    def inputs(self, p, tg) -> tuple[np.ndarray | None, dict]:
+        """(input samples (len(tg), nu), their interpolation error bounds as run stats)
+        of the sampled road and gyro noise on the grid `tg` for the parameter vector `p`;
+        (None, {}) for a model without inputs. The last samples are kept: a run on the
+        same grid with the same road parameters (contacts, speeds, phases, class) reuses
+        them, and the noise's (they depend on the seed and the grid only)."""
+        s = self.system
+        if not s.input_names:
+            return None, {}
+        tg = np.asarray(tg, float)
+        U = np.zeros((len(tg), len(s.input_names)))
+        stats = {}
+        if self._road_fn is not None:
+            s0, v, ph, gd = (np.array(o, float).ravel() for o in self._road_fn(p))
+            key = np.concatenate([s0, v, ph, gd])
+            last = self._road_last
+            if last is None or not (np.array_equal(last[0], key) and np.array_equal(last[1], tg)):
+                V, bound = s.sampled_road.samples(tg, list(zip(s0, v)), ph, float(gd[0]))
+                self._road_last = last = (key, tg.copy(), V, bound)
+            U[:, self._road_perm] = last[2]
+            stats["road_sample_error_bound_m"] = last[3]
+        if s.sampled_noise:
+            if self._noise_last is None or not np.array_equal(self._noise_last[0], tg):
+                self._noise_last = (tg.copy(), {g: sn.samples(tg) for g, sn in
+                                                s.sampled_noise.items()})
+            for g, sn in s.sampled_noise.items():
+                V, (bw, bb) = self._noise_last[1][g]
+                U[:, [s.input_names.index(s.name_of_sym[str(x)]) for x in sn.symbols()]] = V
+                pv = lambda n: p[s.param_names.index(f"{g}.{n}")]
+                stats[f"{g}_noise_sample_error_bound_rad_s"] = pv("arw") * bw + \
+                    pv("bias_instability") * bb
+        return U, stats
 
     def initial_state(self, p) -> np.ndarray:
         return np.array(self._x0_fn(p)[0]).ravel()
@@ -385,12 +412,11 @@ class ElevationAxis:
         if bad:
             raise InputError(f"sensitivity w.r.t. {', '.join(bad)}: the sampled road's "
                              "samples depend on it; build the axis with sampled_road=False")
-        u, bound = self.road_inputs(p, self.integrator.grid(duration))
+        u, bounds = self.inputs(p, self.integrator.grid(duration))
         res = self.integrator.run(duration, x0=x0, params=p, u=u, sens=sens, x0_sens=x0s,
                                   progress=progress, sens_scale=sens_scale,
                                   integrator=integrator)
-        if u is not None:
-            res.stats["road_sample_error_bound_m"] = bound
+        res.stats.update(bounds)
         return res
 
     def describe_road(self) -> dict:

@@ -198,7 +198,7 @@ class ScipyHybrid:
         self.method, self.rtol = method, rtol
         self.atol = atol * self.hi.nominal             # the project's atol is on x / nominal
         self._fast = {}
-        self.U = None           # the sampled road's inputs (`ElevationAxis.road_inputs`)
+        self.U = None           # the sampled road's inputs (`ElevationAxis.inputs`)
         self.nfev = self.njev = self.nlu = 0
         self.events = []
 
@@ -220,7 +220,7 @@ class ScipyHybrid:
     def set_inputs(self, duration):
         """The sampled road's inputs on the run's grid (before timing a run of `duration`)."""
         dt = self.ax.dt
-        self.U = self.ax.road_inputs(self.p, dt * np.arange(int(round(duration / dt)) + 1))[0]
+        self.U = self.ax.inputs(self.p, dt * np.arange(int(round(duration / dt)) + 1))[0]
         self._fast = {}
 
     def u_at(self, t):
