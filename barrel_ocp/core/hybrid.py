@@ -123,8 +123,8 @@ class SimResult:
         for mi, mode in enumerate(self.modes):
             sel = np.nonzero(self.mode_index == mi)[0]
             if len(sel):
-                out[sel] = hi.sample(("vals", tuple(mode), names), lambda: hi.value_function(mode, names),
-                                     self, sel)["v"]
+                out[sel] = hi.sample(("vals", tuple(mode), names),
+                                     lambda: hi.value_function(mode, names), self, sel)["v"]
         return out
 
     def value_sens(self, name) -> np.ndarray:
@@ -767,7 +767,6 @@ class HybridIntegrator:
                                             ["t", "x", "p", "u"], ["v"])
         return self._values[key]
 
-
     #: Points per call of `sample`'s maps. A map is made once per mode and variable set
     #: (2-3 ms): a map over all of a run's points, made anew for each run, cost time in
     #: proportion to them (75 ms a variable on an 11 s run, 25 times its evaluation).
@@ -775,8 +774,8 @@ class HybridIntegrator:
 
     def sample(self, key, make, res: SimResult, sel) -> dict:
         """{output: (len(sel), rows)}: the dense column outputs of the Function make() (t,
-        x, p, u), made once under `key`, at the points sel of res, BLOCK points a call
-        through one buffer (the last block padded with its last point)."""
+        x, p, u), made once under `key`, at the points sel of res, SAMPLE_BLOCK points a
+        call through one buffer (the last block padded with its last point)."""
         with self._lock:
             if key not in self._blocks:
                 with self.building():

@@ -43,8 +43,8 @@ import multiprocessing as mp
 import os
 import signal
 import sys
-import time
 import threading
+import time
 import tomllib
 from collections import OrderedDict
 from concurrent.futures.process import BrokenProcessPool
