@@ -177,6 +177,25 @@ def test_a_killed_worker_loses_no_case(serial, tmp_path):
     assert _outcome(res) == _outcome(clean)
 
 
+def test_a_pool_whose_worker_does_not_exit_is_closed():
+    """`_close` after the last result: a worker that does not exit (here still in a task;
+    in a sweep, one waiting on a lock left held by a killed worker, which hung CPython's
+    shutdown for ever) is terminated after the timeout, and the pool's thread ends."""
+    import time
+    ex = make_executor(workers=2)
+    fut = ex.submit(time.sleep, 60)
+    procs, thread = list(ex._processes.values()), ex._executor_manager_thread
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    sweep_job._close(ex, timeout=1.0)
+    assert time.monotonic() - t0 < 5
+    for p in procs:
+        p.join(5)
+        assert p.exitcode is not None
+    assert thread is not None and not thread.is_alive()
+    assert fut.done()
+
+
 def test_a_failing_case_is_recorded_and_the_sweep_goes_on(tmp_path):
     """beta spread by +-3e9 Pa around 1.72e9 Pa: a draw below -0.573 gives a negative bulk
     modulus, refused for that case (recorded with its error naming cylinder.beta); the

@@ -40,6 +40,7 @@ import itertools
 import json
 import math
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import signal
 import sys
@@ -610,6 +611,27 @@ class _Progress:
         self.stream.flush()
 
 
+def _close(ex, timeout=10.0):
+    """Shut a local pool down after its last result: its workers exit on their own, and
+    one that has not within `timeout` s is terminated. (A worker that died idle, killed
+    by a signal or the OOM killer, can leave the task queue's lock held: the others then
+    wait on it for ever, and so did CPython's own shutdown, waiting for them.)"""
+    if not isinstance(ex, cf.ProcessPoolExecutor):
+        ex.shutdown()
+        return
+    procs = {p.sentinel: p for p in (getattr(ex, "_processes", None) or {}).values()}
+    th = getattr(ex, "_executor_manager_thread", None)      # (shutdown drops both)
+    ex.shutdown(wait=False)
+    end = time.monotonic() + timeout
+    while procs and time.monotonic() < end:
+        for sentinel in mp_connection.wait(list(procs), end - time.monotonic()):
+            procs.pop(sentinel)
+    for p in procs.values():
+        p.terminate()
+    if th is not None:
+        th.join(timeout)
+
+
 def _stop(ex):
     """Stop an executor at once: pending cases cancelled, local workers terminated."""
     if isinstance(ex, cf.ProcessPoolExecutor):
@@ -670,7 +692,7 @@ def sweep(spec, out="out/sweep", workers=None, scheduler=None, executor=None, pr
         finally:
             writer.close()
             if own:
-                pool[0].shutdown()
+                _close(pool[0])
         bar.update(None, final=True)
     res = SweepResult(spec, sorted(done.values(), key=lambda r: r["id"]), {}, out, len(todo))
     res.summary = _summary(spec, res.records, len(cases))
@@ -713,7 +735,7 @@ def _run_on(pool, tasks, record, rebuild=None):
                                "open; a rerun retries it"))
             return
         if tasks:
-            pool[0].shutdown(wait=True)
+            _close(pool[0])
             pool[0] = rebuild()
 
 
