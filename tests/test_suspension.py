@@ -172,7 +172,8 @@ def test_axis_with_sampled_gyro_noise_runs_as_with_its_harmonic_sum():
     """The axis at 40 km/h with noisy gyros, the noise sampled (the default) and as its
     harmonic sum: the same events, the error within 1e-4 of its peak (the samples'
     bound in the stats is 1e-6 rad/s, about 1e-3 of the noise at 300 Hz, which the 30 Hz
-    gyro divides by 100)."""
+    gyro divides by 100). The RK4 step resolves the noise's top line (omega h <= 0.5), so
+    few intervals need the half steps (at the 0.5 ms of noiseless runs: 40 %)."""
     from barrel_ocp.jobs.simulate import road_overrides
     from barrel_ocp.systems.elevation_axis import ElevationAxis
     runs = []
@@ -183,6 +184,8 @@ def test_axis_with_sampled_gyro_noise_runs_as_with_its_harmonic_sum():
         runs.append((r, r.value("barrel.flange.phi") - r.value("reference.theta_ref")))
     (ra, ea), (rb, eb) = runs
     assert 0 < ra.stats["gyro_barrel_noise_sample_error_bound_rad_s"] < 1e-5
+    assert ra.stats["rk4_step_s"] * 2 * math.pi * 300.0 <= 0.5
+    assert ra.stats["rk4_half_step_intervals"] < 0.05 * (len(ra.t) - 1)
     assert [(e.guard, e.mode_after) for e in ra.events] == [(e.guard, e.mode_after) for e in rb.events]
     assert np.abs(ea - eb).max() < 1e-4 * np.abs(eb).max()
 

@@ -22,6 +22,15 @@ POS = (0.0, float("inf"))
 STRICT_POS = (5e-324, float("inf"))   # > 0: the smallest positive double is allowed
 
 
+#: The RK4 step a run with gyro noise takes at most (`ElevationAxis`): omega_max h <= 0.5 on
+#: the noise's top line, where RK4's relative error per step on a harmonic, about
+#: (omega h)^5 / 120, is 2.6e-4, the order of the fast path's tolerance (rtol 1e-4). The
+#: axis at 40 km/h (6 s, 300 Hz noise): 0.25 ms steps take 71 intervals of 6000 to the
+#: half steps and 141 to the 16x steps, 0.5 ms steps 2414 and 553 (and 17 to CVODES),
+#: and take 3.2 times as long.
+NOISE_OMEGA_H = 0.5
+
+
 class GyroNoise:
     """A seeded realisation of a rate gyro's noise n(t) [rad/s] per unit of its two
     coefficients (IEEE Std 952 noise terms of a rate sensor):
@@ -65,6 +74,10 @@ class GyroNoise:
         w = 2 * math.pi * np.outer(np.asarray(t, float), self.f)
         return (arw * np.sin(w + self.phase_w) @ self.amp_w
                 + bias * np.sin(w + self.phase_b) @ self.amp_b)
+
+    def rk4_step(self) -> float:
+        """The largest RK4 step [s] for this noise: NOISE_OMEGA_H / omega_max."""
+        return NOISE_OMEGA_H / (2 * math.pi * float(self.f.max()))
 
     def derivatives(self, t) -> np.ndarray:
         """(len(t), 2, 3): the white and the flicker part per unit coefficient and their

@@ -24,7 +24,7 @@ from ..components.road import SineRoad, SuspendedHull, parse_road, road_source
 from ..components.suspension import read_suspension, static_state
 from ..components.sensors import AngleSensor, Gyro, LoadPressure, gyro_initial_state
 from ..components.valve import ServoValve, orifice_flows, valve_gain
-from ..core import Fragment, HybridIntegrator, assemble
+from ..core import Fragment, HybridIntegrator, assemble, fixed_step
 from ..core import time as tsym
 from ..errors import InputError, ModelError
 from ..config.model_file import load_model
@@ -78,6 +78,7 @@ def build(profile=None, hull=None, reference="zero", gyro_noise=None, sampled_ro
     system = assemble(top)
     system.sampled_road = getattr(road, "sampled_road", None)
     system.sampled_noise = {g.name: g.sampled_noise for g in (gb, gh) if g.sampled_noise}
+    system.noise_rk4_step = None if nb is None else min(nb.rk4_step(), nh.rk4_step())
     return system
 
 
@@ -143,7 +144,8 @@ class ElevationAxis:
         with the states (integral costs, with sensitivities).
     integrator : 'cvodes' | 'rk4' (fixed-step RK4 in the same event loop, compiled when a
         C compiler is there; runs with sensitivities use CVODES); rk4_step [s] its
-        largest step (HybridIntegrator).
+        largest step (HybridIntegrator; with gyro noise at most `GyroNoise.rk4_step`,
+        0.27 ms for the 300 Hz top line, so 0.25 ms on the 1 ms grid).
     gyro_noise : None (off, the default) or an integer seed: the gyros' angle random walk
         and bias instability (the model file's gyro_*.arw, bias_instability) on.
     sampled_road : an ISO 8608 road enters the model as sampled signals (the default,
@@ -227,7 +229,9 @@ class ElevationAxis:
             self.system, self.dt, rtol=float(rtol or opt.get("rtol", 1e-7)),
             atol=float(atol or opt.get("atol", 1e-9)), chunk=chunk,
             quadratures=quadratures(self.system) if quadratures else None,
-            integrator=integrator, rk4_step=rk4_step)
+            integrator=integrator, rk4_step=rk4_step if rk4_step is not None or
+            self.system.noise_rk4_step is None else
+            min(fixed_step.DEFAULT_STEP_S, self.system.noise_rk4_step))
         self._x0_fn = self._initial_state_function()
         self._road_fn, self.road_params, self._road_perm = self._road_function()
         self._road_last = None      # the last road samples (`inputs`)
