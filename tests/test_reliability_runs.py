@@ -91,7 +91,9 @@ def test_output_set_write_error_is_input_error(tmp_path):
 
 
 # ---- Ctrl-C ------------------------------------------------------------------------------
-def _cli(args, cwd):
+def _cli(args, cwd, group=False):
+    """The installed command in `cwd`; `group`: in a process group of its own (for a
+    Ctrl-C as a terminal sends it, to the command and its workers)."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     exe = os.path.join(os.path.dirname(sys.executable), "barrel-ocp")   # the installed command
     if not os.path.exists(exe):
@@ -100,7 +102,8 @@ def _cli(args, cwd):
     # shell (as a CI runner may start the tests) inherits it ignored, and the command then
     # rightly leaves it ignored.
     return subprocess.Popen([exe, *args], cwd=cwd, preexec_fn=_default_sigint,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            process_group=0 if group else None)
 
 
 def _default_sigint():
@@ -132,6 +135,33 @@ def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
     assert len([l for l in err.splitlines() if "simulated" not in l]) == 1, err
     assert "Traceback" not in err and out == ""
     assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_to_tune_and_its_workers_exits_130(tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: `tune` and its two worker
+    processes, in the middle of its evaluations. Exit 130 within seconds, one line, no
+    output directory and no process left (the workers took the SIGINT themselves and the
+    pool's map waited for ever)."""
+    t0 = time.perf_counter()
+    _cli(["--version"], tmp_path).communicate(timeout=300)
+    startup_s = time.perf_counter() - t0
+    p = _cli(["tune", "--workers", "2", "--out", "out"], tmp_path, group=True)
+    time.sleep(1.5 * startup_s + 15.0)            # in the gradient check's evaluations
+    if p.poll() is not None:
+        pytest.fail(f"tune ended before the interrupt: {p.communicate()[1]}")
+    os.killpg(p.pid, signal.SIGINT)
+    try:
+        out, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        pytest.fail("tune still running 60 s after Ctrl-C")
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1].endswith("interrupted; no outputs written")
+    assert "Traceback" not in err and out == ""
+    assert list(tmp_path.iterdir()) == []
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):        # the group is gone: no worker left
+        os.killpg(p.pid, 0)
 
 
 @pytest.mark.parametrize("fraction", [0.25, 0.5, 0.75])

@@ -29,6 +29,7 @@ import dataclasses
 import math
 import multiprocessing as mp
 import os
+import signal
 import sys
 from dataclasses import dataclass, field
 
@@ -341,6 +342,13 @@ def _init_worker(model, objective):
     _EV[False] = Evaluator(model, objective)
 
 
+def _init_pool_worker(model, objective):
+    """A pool worker: Ctrl-C is the parent's to handle (a terminal sends SIGINT to the
+    whole process group; workers that took it left the pool's map waiting for ever)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker(model, objective)
+
+
 def _work(task):
     kind, i, gains, free, grad, tight = task
     if tight not in _EV:        # tight tolerances for the finite-difference check
@@ -495,7 +503,7 @@ class Tuner:
         ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
         self.damping = Damping(axis, objective.robust)
         self.executor = executor
-        self.pool = (ctx.Pool(self.workers, _init_worker, (model, objective))
+        self.pool = (ctx.Pool(self.workers, _init_pool_worker, (model, objective))
                      if self.workers > 1 and executor is None else None)
         if self.pool is None and executor is None:
             _init_worker(model, objective)
@@ -505,10 +513,16 @@ class Tuner:
         self.constraint_names = ["overshoot", "damping"] + (
             [f"spool {c.name}" for c in objective.cases] if objective.spool_limit else [])
 
-    def close(self):
+    def close(self, abort=False):
+        """End the worker pool: let it finish (close and join), or with `abort` (an
+        interrupt, an error) terminate it at once."""
         if self.pool is not None:
-            self.pool.close()
+            if abort:
+                self.pool.terminate()
+            else:
+                self.pool.close()
             self.pool.join()
+            self.pool = None
 
     def gains(self, z) -> dict:
         g = dict(self.start)
@@ -922,9 +936,11 @@ def _tune(model, obj, base, g0, start_from, max_iter, progress, workers, check_g
                                                              tuner.workers, blas))
         out.step_final["t"], out.step_final["y"] = ev["step"]["t"], ev["step"]["y"]
         out.step_initial["t"], out.step_initial["y"] = ev0["step"]["t"], ev0["step"]["y"]
-        return out
-    finally:
         tuner.close()
+        return out
+    except BaseException:
+        tuner.close(abort=True)
+        raise
 
 
 def damping_start(tuner, z0, min_damping, progress, margin=0.01):
