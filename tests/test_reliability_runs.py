@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -137,31 +138,55 @@ def test_sigint_during_a_run_exits_130_without_outputs(tmp_path, delay_s):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_ctrl_c_to_tune_and_its_workers_exits_130(tmp_path):
-    """Ctrl-C in a terminal reaches the whole process group: `tune` and its two worker
-    processes, in the middle of its evaluations. Exit 130 within seconds, one line, no
-    output directory and no process left (the workers took the SIGINT themselves and the
-    pool's map waited for ever)."""
+def _tune_in_its_evaluations(tmp_path):
+    """`tune` with two workers in a process group of its own, in the gradient check's
+    evaluations (15 s after its start-up, timed here on this machine's present load)."""
     t0 = time.perf_counter()
     _cli(["--version"], tmp_path).communicate(timeout=300)
     startup_s = time.perf_counter() - t0
     p = _cli(["tune", "--workers", "2", "--out", "out"], tmp_path, group=True)
-    time.sleep(1.5 * startup_s + 15.0)            # in the gradient check's evaluations
+    time.sleep(1.5 * startup_s + 15.0)
     if p.poll() is not None:
-        pytest.fail(f"tune ended before the interrupt: {p.communicate()[1]}")
-    os.killpg(p.pid, signal.SIGINT)
+        pytest.fail(f"tune ended too early: {p.communicate()[1]}")
+    return p
+
+
+def _ended(p, tmp_path, what, code, last):
+    """tune's end after `what`: within 60 s, exit `code`, its last line ending with
+    `last`, no traceback, no output directory, no process of its group left."""
     try:
         out, err = p.communicate(timeout=60)
     except subprocess.TimeoutExpired:
         os.killpg(p.pid, signal.SIGKILL)
-        pytest.fail("tune still running 60 s after Ctrl-C")
-    assert p.returncode == 130, err
-    assert err.strip().splitlines()[-1].endswith("interrupted; no outputs written")
+        pytest.fail(f"tune still running 60 s after {what}")
+    assert p.returncode == code, err
+    assert last in err.strip().splitlines()[-1]
     assert "Traceback" not in err and out == ""
     assert list(tmp_path.iterdir()) == []
     time.sleep(0.5)
     with pytest.raises(ProcessLookupError):        # the group is gone: no worker left
         os.killpg(p.pid, 0)
+
+
+def test_ctrl_c_to_tune_and_its_workers_exits_130(tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: `tune` and its two worker
+    processes, in the middle of its evaluations. Exit 130 within seconds, one line, no
+    output directory and no process left (the workers took the SIGINT themselves and the
+    pool's map waited for ever)."""
+    p = _tune_in_its_evaluations(tmp_path)
+    os.killpg(p.pid, signal.SIGINT)
+    _ended(p, tmp_path, "Ctrl-C", 130, "interrupted; no outputs written")
+
+
+def test_a_tune_worker_killed_ends_tune_with_exit_3(tmp_path):
+    """A worker of `tune` killed in the middle of its evaluations (SIGKILL, as the OOM
+    killer does): exit 3 within seconds with one line naming it, no output directory,
+    no process left (the pool's map waited for ever on the lost task)."""
+    p = _tune_in_its_evaluations(tmp_path)
+    kids = [int(c) for c in Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()]
+    assert kids, "tune has no worker processes"
+    os.kill(kids[0], signal.SIGKILL)
+    _ended(p, tmp_path, "a worker was killed", 3, "worker process died")
 
 
 @pytest.mark.parametrize("fraction", [0.25, 0.5, 0.75])

@@ -178,7 +178,7 @@ def test_a_killed_worker_loses_no_case(serial, tmp_path):
 
 
 def test_a_pool_whose_worker_does_not_exit_is_closed():
-    """`_close` after the last result: a worker that does not exit (here still in a task;
+    """`close_pool` after the last result: a worker that does not exit (here still in a task;
     in a sweep, one waiting on a lock left held by a killed worker, which hung CPython's
     shutdown for ever) is terminated after the timeout, and the pool's thread ends."""
     import time
@@ -187,7 +187,7 @@ def test_a_pool_whose_worker_does_not_exit_is_closed():
     procs, thread = list(ex._processes.values()), ex._executor_manager_thread
     time.sleep(0.5)
     t0 = time.monotonic()
-    sweep_job._close(ex, timeout=1.0)
+    sweep_job.close_pool(ex, timeout=1.0)
     assert time.monotonic() - t0 < 5
     for p in procs:
         p.join(5)

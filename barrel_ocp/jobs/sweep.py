@@ -611,7 +611,7 @@ class _Progress:
         self.stream.flush()
 
 
-def _close(ex, timeout=10.0):
+def close_pool(ex, timeout=10.0):
     """Shut a local pool down after its last result: its workers exit on their own, and
     one that has not within `timeout` s is terminated. (A worker that died idle, killed
     by a signal or the OOM killer, can leave the task queue's lock held: the others then
@@ -632,7 +632,7 @@ def _close(ex, timeout=10.0):
         th.join(timeout)
 
 
-def _stop(ex):
+def stop_pool(ex):
     """Stop an executor at once: pending cases cancelled, local workers terminated."""
     if isinstance(ex, cf.ProcessPoolExecutor):
         for p in list((getattr(ex, "_processes", None) or {}).values()):
@@ -686,13 +686,13 @@ def sweep(spec, out="out/sweep", workers=None, scheduler=None, executor=None, pr
                         (lambda: make_executor(workers)) if own and scheduler is None else None)
         except KeyboardInterrupt:
             if own:
-                _stop(pool[0])
+                stop_pool(pool[0])
                 own = False
             raise
         finally:
             writer.close()
             if own:
-                _close(pool[0])
+                close_pool(pool[0])
         bar.update(None, final=True)
     res = SweepResult(spec, sorted(done.values(), key=lambda r: r["id"]), {}, out, len(todo))
     res.summary = _summary(spec, res.records, len(cases))
@@ -735,7 +735,7 @@ def _run_on(pool, tasks, record, rebuild=None):
                                "open; a rerun retries it"))
             return
         if tasks:
-            _close(pool[0])
+            close_pool(pool[0])
             pool[0] = rebuild()
 
 

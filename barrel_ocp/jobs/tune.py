@@ -25,12 +25,14 @@ no friction feed-forward; a free k_fc starts at its physical size (friction_ff_s
 """
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import math
 import multiprocessing as mp
 import os
 import signal
 import sys
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -40,7 +42,7 @@ import scipy.optimize
 from .blas import one_blas_thread
 from ..analysis import metrics
 from ..components.road import sine_amplitude_for_peak_hull_rate
-from ..errors import InputError
+from ..errors import InputError, NumericalError
 from ..config.model_file import load_model
 from ..config.gains import GAINS
 
@@ -503,7 +505,9 @@ class Tuner:
         ctx = mp.get_context("fork" if sys.platform != "win32" else "spawn")
         self.damping = Damping(axis, objective.robust)
         self.executor = executor
-        self.pool = (ctx.Pool(self.workers, _init_pool_worker, (model, objective))
+        self.pool = (cf.ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                            initializer=_init_pool_worker,
+                                            initargs=(model, objective))
                      if self.workers > 1 and executor is None else None)
         if self.pool is None and executor is None:
             _init_worker(model, objective)
@@ -514,14 +518,11 @@ class Tuner:
             [f"spool {c.name}" for c in objective.cases] if objective.spool_limit else [])
 
     def close(self, abort=False):
-        """End the worker pool: let it finish (close and join), or with `abort` (an
-        interrupt, an error) terminate it at once."""
+        """End the worker pool: let it finish, or with `abort` (an interrupt, an error)
+        terminate it at once."""
+        from .sweep import close_pool, stop_pool
         if self.pool is not None:
-            if abort:
-                self.pool.terminate()
-            else:
-                self.pool.close()
-            self.pool.join()
+            (stop_pool if abort else close_pool)(self.pool)
             self.pool = None
 
     def gains(self, z) -> dict:
@@ -546,7 +547,12 @@ class Tuner:
         if self.executor is not None:
             res = list(self.executor.map(_work_on, [(self.model, self.obj, t) for t in tasks]))
         else:
-            res = self.pool.map(_work, tasks, chunksize=1) if self.pool else [_work(t) for t in tasks]
+            try:
+                res = list(self.pool.map(_work, tasks)) if self.pool else [_work(t) for t in tasks]
+            except BrokenProcessPool:
+                raise NumericalError("tune: a worker process died during an evaluation (killed, "
+                                     "or out of memory); rerun, with fewer --workers if memory "
+                                     "is short") from None
         return [(res[j * m:(j + 1) * m - 1], res[(j + 1) * m - 1]) for j in range(len(gains_list))]
 
     def evaluate(self, z, grad=True):
