@@ -904,7 +904,7 @@ class _Run:
         half steps' `fine`, the error estimate `err` of coarse) with the chunks' error
         test (`_estimate`): `coarse` within the tolerances, else the half steps' result
         where that is within them, else (fallback on) that of REFINE times the steps
-        (`_refined`) or CVODES's; refused with fallback off."""
+        (`_refined`) or CVODES's (`_beyond_half_steps`); refused with fallback off."""
         x_out = np.minimum(coarse, fine) * self.n       # (nominal scales are positive)
         if np.any(x_out <= self.hi.lower):   # outside a state's domain: CVODES, or refused
             self._refuse_out_of_domain(int(np.searchsorted(self.tg, ta, side="right")) - 1,
@@ -923,13 +923,7 @@ class _Run:
                              f"{self.hi.rk4_rtol:g}, atol {self.hi.rk4_atol:g}) between "
                              f"t = {ta:.6f} s and {tb:.6f} s with the step "
                              f"{self.hi.dt / self.nsub:.4g} s")
-        xs_b = self._refined(fn, ta, tb, xs, ua)
-        if xs_b is not None:
-            return xs_b
-        self.stats["rk4_cvodes_intervals"] += 1
-        r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs,
-                       p=np.concatenate([self.p, [ta, tb - ta]]), u=ua)
-        return r["xf"].ravel()
+        return self._beyond_half_steps(fn, ta, tb, xs, ua)
 
     # The augmented (sensitivity) integrators work on S~ = (dx/dq) / nominal * c, column k
     # scaled by c_k = |q_k| for a parameter (1 if q_k = 0), nominal(state) for an initial
@@ -1403,15 +1397,21 @@ class _Run:
         # That interval alone with REFINE times the steps, else by CVODES: the intervals
         # after it start from its result (a near-discontinuity, as a steep tanh's switch,
         # fails one or two intervals in a stretch that RK4 integrates well).
-        t_j = self.tg[k + j]
-        xs_j = self._refined(fn, t_j, self.tg[k + j + 1], XX[j], self.u[k + j])
-        if xs_j is not None:
-            return np.vstack([Xc[:j], xs_j * self.n])
+        xs_j = self._beyond_half_steps(fn, self.tg[k + j], self.tg[k + j + 1], XX[j],
+                                       self.u[k + j])
+        return np.vstack([Xc[:j], xs_j * self.n])
+
+    def _beyond_half_steps(self, fn, ta, tb, xs, ua):
+        """The scaled result of an interval [ta, tb] from xs that the RK4 step and its
+        half both miss (`_estimate`, `_checked_part`, with fallback on): REFINE times the
+        steps (`_refined`), else CVODES's."""
+        xs_b = self._refined(fn, ta, tb, xs, ua)
+        if xs_b is not None:
+            return xs_b
         self.stats["rk4_cvodes_intervals"] += 1
-        r = self._call(self.hi.fns(self.mode).part, "between events", t_j, x0=XX[j],
-                       p=np.concatenate([self.p, [t_j, self.tg[k + j + 1] - t_j]]),
-                       u=self.u[k + j])
-        return np.vstack([Xc[:j], r["xf"].T * self.n])
+        r = self._call(self.hi.fns(self.mode).part, "between events", ta, x0=xs,
+                       p=np.concatenate([self.p, [ta, tb - ta]]), u=ua)
+        return r["xf"].ravel()
 
     def _refined(self, fn, ta, tb, xs, ua):
         """An interval that the RK4 step and its half both miss, integrated with

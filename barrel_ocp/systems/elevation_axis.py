@@ -353,8 +353,12 @@ class ElevationAxis:
         outs = sr.sample_parameters()
         allo = ca.vertcat(*outs)
         names = [n for n in s.param_names if ca.depends_on(allo, s.var_by_name[n].sym)]
-        perm = [s.input_names.index(s.name_of_sym[str(x)]) for x in sr.symbols()]
-        return ca.Function("road_contacts", [s.p], outs), names, perm
+        return ca.Function("road_contacts", [s.p], outs), names, self._columns(sr.symbols())
+
+    def _columns(self, syms) -> list:
+        """The system's input indices of the input symbols `syms`."""
+        s = self.system
+        return [s.input_names.index(s.name_of_sym[str(x)]) for x in syms]
 
     def inputs(self, p, tg) -> tuple[np.ndarray | None, dict]:
         """(input samples (len(tg), nu), their interpolation error bounds as run stats)
@@ -383,7 +387,7 @@ class ElevationAxis:
                                                 s.sampled_noise.items()})
             for g, sn in s.sampled_noise.items():
                 V, (bw, bb) = self._noise_last[1][g]
-                U[:, [s.input_names.index(s.name_of_sym[str(x)]) for x in sn.symbols()]] = V
+                U[:, self._columns(sn.symbols())] = V
                 pv = lambda n: p[s.param_names.index(f"{g}.{n}")]
                 stats[f"{g}_noise_sample_error_bound_rad_s"] = pv("arw") * bw + \
                     pv("bias_instability") * bb
